@@ -2,6 +2,7 @@
 //! (reference-implementation.md §1.3, checked there against the official code on this data).
 
 use et_data::{Dataset, SequenceConfig, Split, default_data_root};
+use et_descriptor::moving_mask;
 
 /// (dataset, split, sequences, pedestrians, moving pedestrians)
 const REFERENCE: [(Dataset, Split, usize, usize, usize); 15] = [
@@ -38,7 +39,7 @@ fn eth_ucy_counts_match_the_reference_loader() {
         let data = dataset
             .load(&default_data_root(), split, &SequenceConfig::default())
             .expect("the shipped data loads");
-        let got = (data.scenes.len(), data.num_peds(), data.num_moving(dataset.static_dist()));
+        let got = (data.scenes.len(), data.num_peds(), data.scenes.iter().map(|s| moving_mask(s.obs.view(), dataset.static_dist()).iter().filter(|&&m| m).count()).sum::<usize>());
         if got != (sequences, peds, moving) {
             mismatches.push(format!("{dataset} {split}: got {got:?}, reference {:?}", (sequences, peds, moving)));
         }

@@ -1,1 +1,37 @@
-fn main() {}
+//! `cargo xtask`: reproduces the paper's tables from the crates of this workspace.
+//!
+//! The logic lives in the library crates; this binary picks the cells of each table, sets them
+//! beside the paper's numbers and writes `results/`.
+
+mod provenance;
+mod table1;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "Reproduce the EigenTrajectory paper's tables")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Regenerate one table of the paper.
+    Reproduce {
+        #[command(subcommand)]
+        table: Table,
+    },
+}
+
+#[derive(Subcommand)]
+enum Table {
+    /// Table 1: reconstruction error of each descriptor on each scene's test split (mm).
+    Table1(table1::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
+    }
+}

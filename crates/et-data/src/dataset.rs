@@ -5,6 +5,8 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
+use ndarray::{Array3, ArrayView3, Axis, concatenate};
+
 use crate::error::{Error, Result};
 use crate::reader::{Row, parse_rows, read_rows};
 use crate::sequence::{Scene, SequenceConfig, cut_sequences};
@@ -216,26 +218,21 @@ impl SplitData {
         self.scenes.iter().map(Scene::num_peds).sum()
     }
 
+    /// Observations and futures of every pedestrian of every scene, stacked in scene order.
+    ///
+    /// # Shapes
+    /// → `(N_total, obs_len, 2)`, `(N_total, pred_len, 2)`.
+    pub fn stacked(&self) -> (Array3<f64>, Array3<f64>) {
+        let cat = |f: fn(&Scene) -> ArrayView3<'_, f64>| {
+            let views: Vec<ArrayView3<f64>> = self.scenes.iter().map(f).collect();
+            concatenate(Axis(0), &views).expect("scenes share their window lengths")
+        };
+        (cat(|s| s.obs.view()), cat(|s| s.fut.view()))
+    }
+
     /// Pedestrians flagged non-linear.
     pub fn num_nonlinear(&self) -> usize {
         self.scenes.iter().flat_map(|s| &s.nonlinear).filter(|&&f| f).count()
-    }
-
-    /// Pedestrians faster than `static_dist`: ‖(p₈ − p₆)/2‖ > `static_dist` (reference §2.1).
-    pub fn num_moving(&self, static_dist: f64) -> usize {
-        self.scenes
-            .iter()
-            .map(|s| {
-                let t = s.obs.shape()[1];
-                (0..s.num_peds())
-                    .filter(|&p| {
-                        let dx = (s.obs[[p, t - 1, 0]] - s.obs[[p, t - 3, 0]]) / 2.0;
-                        let dy = (s.obs[[p, t - 1, 1]] - s.obs[[p, t - 3, 1]]) / 2.0;
-                        dx.hypot(dy) > static_dist
-                    })
-                    .count()
-            })
-            .sum()
     }
 }
 
