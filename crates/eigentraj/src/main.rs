@@ -1,1 +1,62 @@
-fn main() {}
+//! `eigentraj`: score any model's predictions with the EigenTrajectory metrics, inspect the
+//! datasets, and draw the paper's descriptor figures.
+
+mod evaluate;
+mod plot;
+mod stats;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "eigentraj", version, about = "EigenTrajectory on the CPU: metrics, data, figures")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Score predictions from any model: best-of-S ADE/FDE, TCC, collision rate, joint ADE/FDE.
+    Evaluate(evaluate::Args),
+    /// Dataset commands.
+    Data {
+        #[command(subcommand)]
+        command: DataCommand,
+    },
+    /// Draw the paper's descriptor figures (PNG and SVG).
+    Plot {
+        #[command(subcommand)]
+        figure: plot::Figure,
+    },
+}
+
+#[derive(Subcommand)]
+enum DataCommand {
+    /// Files, sequences, pedestrians, non-linear and moving pedestrians of every split.
+    Stats(stats::Args),
+}
+
+/// Options shared by the commands that read the datasets.
+#[derive(clap::Args, Clone)]
+pub struct DataDir {
+    /// The data folder (default: `$EIGENTRAJ_DATA`, else the workspace's `data/`).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+}
+
+impl DataDir {
+    /// The folder to read.
+    pub fn path(&self) -> PathBuf {
+        self.data_dir.clone().unwrap_or_else(et_data::default_data_root)
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Evaluate(args) => evaluate::run(&args),
+        Command::Data { command: DataCommand::Stats(args) } => stats::run(&args),
+        Command::Plot { figure } => plot::run(&figure),
+    }
+}
