@@ -24,22 +24,23 @@ const REFERENCE: [(Dataset, Split, usize, usize, usize); 15] = [
 ];
 
 /// Non-linear pedestrians of each test split.
-const TEST_NONLINEAR: [(Dataset, usize); 5] = [
-    (Dataset::Eth, 147),
-    (Dataset::Hotel, 454),
-    (Dataset::Univ, 11000),
-    (Dataset::Zara1, 750),
-    (Dataset::Zara2, 1517),
-];
+const TEST_NONLINEAR: [(Dataset, usize); 5] =
+    [(Dataset::Eth, 147), (Dataset::Hotel, 454), (Dataset::Univ, 11000), (Dataset::Zara1, 750), (Dataset::Zara2, 1517)];
 
 #[test]
 fn eth_ucy_counts_match_the_reference_loader() {
     let mut mismatches = Vec::new();
     for (dataset, split, sequences, peds, moving) in REFERENCE {
-        let data = dataset
-            .load(&default_data_root(), split, &SequenceConfig::default())
-            .expect("the shipped data loads");
-        let got = (data.scenes.len(), data.num_peds(), data.scenes.iter().map(|s| moving_mask(s.obs.view(), dataset.static_dist()).iter().filter(|&&m| m).count()).sum::<usize>());
+        let data =
+            dataset.load(&default_data_root(), split, &SequenceConfig::default()).expect("the shipped data loads");
+        let got = (
+            data.scenes.len(),
+            data.num_peds(),
+            data.scenes
+                .iter()
+                .map(|s| moving_mask(s.obs.view(), dataset.static_dist()).iter().filter(|&&m| m).count())
+                .sum::<usize>(),
+        );
         if got != (sequences, peds, moving) {
             mismatches.push(format!("{dataset} {split}: got {got:?}, reference {:?}", (sequences, peds, moving)));
         }

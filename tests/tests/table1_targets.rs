@@ -11,12 +11,14 @@ const PAPER_ET6_AVG_MM: [f64; 2] = [12.0, 30.0];
 fn et_k6_average_is_within_one_millimetre_of_the_paper() {
     let mut sums = [0.0; 2];
     for dataset in Dataset::ETH_UCY {
-        let (obs, fut) = dataset.load(&default_data_root(), Split::Test, &SequenceConfig::default()).expect("loads").stacked();
+        let (obs, fut) =
+            dataset.load(&default_data_root(), Split::Test, &SequenceConfig::default()).expect("loads").stacked();
         let params = fit_params(obs.view(), NormMode::STATIC).expect("params");
         for (sum, part) in sums.iter_mut().zip([obs, fut]) {
             let normalised = normalize(part.view(), &params).expect("normalise");
             let basis = TruncatedBasis::fit(flatten(normalised.view()).view(), 6).expect("svd");
-            let recon = denormalize(basis.approximate(normalised.view()).expect("approx").view(), &params).expect("back");
+            let recon =
+                denormalize(basis.approximate(normalised.view()).expect("approx").view(), &params).expect("back");
             *sum += mean_point_error(recon.view(), part.view()).expect("error") * 1000.0 / 5.0;
         }
     }

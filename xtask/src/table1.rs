@@ -9,7 +9,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use et_data::{Dataset, SequenceConfig, Split};
-use et_descriptor::{Curve, NormMode, OfficialFit, TruncatedBasis, denormalize, fit_official, fit_params, flatten, mean_point_error, normalize};
+use et_descriptor::{
+    Curve, NormMode, OfficialFit, TruncatedBasis, denormalize, fit_official, fit_params, flatten, mean_point_error,
+    normalize,
+};
 use ndarray::Array3;
 use serde_json::{Value, json};
 
@@ -265,7 +268,12 @@ fn render(
     let fmt = |ours: [f64; 2], paper: Option<[f64; 2]>| match paper {
         Some(p) => format!(
             " {:.1} / {:.1} (paper {:.0} / {:.0}, Δ {:+.1} / {:+.1}) |",
-            ours[0], ours[1], p[0], p[1], ours[0] - p[0], ours[1] - p[1]
+            ours[0],
+            ours[1],
+            p[0],
+            p[1],
+            ours[0] - p[0],
+            ours[1] - p[1]
         ),
         None => format!(" {:.1} / {:.1} |", ours[0], ours[1]),
     };
@@ -290,10 +298,7 @@ fn render(
         out += &line;
         out += "\n";
     }
-    out += &format!(
-        "\nET cells with a paper value within 1 mm of it: {} of {}.\n",
-        et_within.0, et_within.1
-    );
+    out += &format!("\nET cells with a paper value within 1 mm of it: {} of {}.\n", et_within.0, et_within.1);
     out
 }
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow};
 use et_data::{Dataset, SequenceConfig, Split};
 use et_descriptor::{EtSpace, NormMode, denormalize, fit_params, normalize, with_y_mirror};
-use ndarray::{Array3, ArrayView2, Axis, concatenate, s};
+use ndarray::{Array3, ArrayView2, s};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -80,16 +80,11 @@ pub fn run(figure: &Figure) -> Result<()> {
 
 /// Train + val doubled by the y-mirror: the descriptor's fitting set.
 fn train_val(root: &Path, dataset: Dataset) -> Result<(Array3<f64>, Array3<f64>)> {
-    let config = SequenceConfig::default();
-    let (to, tf) = dataset.load(root, Split::Train, &config)?.stacked();
-    let (vo, vf) = dataset.load(root, Split::Val, &config)?.stacked();
-    let obs = concatenate(Axis(0), &[to.view(), vo.view()])?;
-    let fut = concatenate(Axis(0), &[tf.view(), vf.view()])?;
+    let (obs, fut) = dataset.load_stacked(root, &[Split::Train, Split::Val], &SequenceConfig::default())?;
     Ok(with_y_mirror(obs.view(), fut.view()))
 }
 
 type Drawing<DB> = DrawingArea<DB, Shift>;
-
 
 /// What a figure shows, drawable on any backend.
 enum Content<'a> {
@@ -135,7 +130,10 @@ fn square_bounds(points: &[(f64, f64)]) -> ((f64, f64), (f64, f64)) {
 
 fn draw_eigenvectors<DB: DrawingBackend>(area: &Drawing<DB>, u: ArrayView2<f64>, dataset: Dataset) -> Result<()> {
     let area = area
-        .titled(&format!("ET descriptors u1..u{K} of the future (moving group, {dataset} train + val)"), ("sans-serif", 22))
+        .titled(
+            &format!("ET descriptors u1..u{K} of the future (moving group, {dataset} train + val)"),
+            ("sans-serif", 22),
+        )
         .map_err(plot_error)?;
     let rows = area.split_evenly((2, K));
     let steps = u.nrows() / 2;
@@ -189,9 +187,18 @@ fn rebuild(space: &EtSpace, obs: &Array3<f64>, fut: &Array3<f64>, p: usize) -> R
         .collect()
 }
 
-/// Shape features of each future in its heading frame: (mean speed, net turn, summed absolute
-/// turning, end speed / start speed).
-fn features(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<(f64, f64, f64, f64)> {
+/// Shape of a future in its heading frame.
+struct Shape {
+    mean_speed: f64,
+    /// |heading at the end − heading at the start| (rad).
+    turn: f64,
+    /// Summed absolute heading changes between steps (rad).
+    wiggle: f64,
+    /// Speed over the last three steps / over the first three.
+    speed_ratio: f64,
+}
+
+fn features(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<Shape> {
     let params = fit_params(obs.view(), NormMode::STATIC).expect("obs has 8 steps");
     let f = normalize(fut.view(), &params).expect("matching shapes");
     let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
@@ -207,7 +214,7 @@ fn features(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<(f64, f64, f64, f64)> {
             let wiggle: f64 = heading.windows(2).map(|w| wrap(w[1] - w[0]).abs()).sum();
             let first = speed[..3].iter().sum::<f64>();
             let ratio = if first > 0.0 { speed[speed.len() - 3..].iter().sum::<f64>() / first } else { 1.0 };
-            (mean_speed, turn, wiggle, ratio)
+            Shape { mean_speed, turn, wiggle, speed_ratio: ratio }
         })
         .collect()
 }
@@ -216,23 +223,22 @@ fn features(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<(f64, f64, f64, f64)> {
 /// the median speed.
 fn pick_examples(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<(&'static str, usize)> {
     let feats = features(obs, fut);
-    let mut speeds: Vec<f64> = feats.iter().map(|f| f.0).collect();
+    let mut speeds: Vec<f64> = feats.iter().map(|f| f.mean_speed).collect();
     speeds.sort_by(f64::total_cmp);
     let median = speeds[speeds.len() / 2];
-    let walking: Vec<usize> = (0..feats.len()).filter(|&p| feats[p].0 >= 0.5 * median).collect();
-    let best = |score: &dyn Fn(&(f64, f64, f64, f64)) -> f64| {
-        walking
-            .iter()
-            .copied()
-            .min_by(|&a, &b| score(&feats[a]).total_cmp(&score(&feats[b])))
-            .unwrap_or(0)
+    let walking: Vec<usize> = (0..feats.len()).filter(|&p| feats[p].mean_speed >= 0.5 * median).collect();
+    let best = |score: &dyn Fn(&Shape) -> f64| {
+        walking.iter().copied().min_by(|&a, &b| score(&feats[a]).total_cmp(&score(&feats[b]))).unwrap_or(0)
     };
     let inf = f64::INFINITY;
     vec![
-        ("straight", best(&|f| f.2 + (1.0 - f.3).abs())),
-        ("turning", best(&|f| if f.2 <= 1.5 * f.1 && (0.7..1.4).contains(&f.3) { -f.1 } else { inf })),
-        ("decelerating", best(&|f| if f.2 <= 0.5 { f.3 } else { inf })),
-        ("complex", best(&|f| -(f.2 - f.1))),
+        ("straight", best(&|f| f.wiggle + (1.0 - f.speed_ratio).abs())),
+        (
+            "turning",
+            best(&|f| if f.wiggle <= 1.5 * f.turn && (0.7..1.4).contains(&f.speed_ratio) { -f.turn } else { inf }),
+        ),
+        ("decelerating", best(&|f| if f.wiggle <= 0.5 { f.speed_ratio } else { inf })),
+        ("complex", best(&|f| f.turn - f.wiggle)),
     ]
 }
 
@@ -246,10 +252,15 @@ fn draw_rank_k<DB: DrawingBackend>(
     unit: &str,
 ) -> Result<()> {
     let area = area
-        .titled("Test trajectories rebuilt from k ET coefficients (grey: observed, black: true future)", ("sans-serif", 20))
+        .titled(
+            "Test trajectories rebuilt from k ET coefficients (grey: observed, black: true future)",
+            ("sans-serif", 20),
+        )
         .map_err(plot_error)?;
     for (cell, (label, p, recons)) in area.split_evenly((1, panels.len())).iter().zip(panels) {
-        let path = |a: &Array3<f64>, q: usize| -> Vec<(f64, f64)> { a.outer_iter().nth(q).map(|t| t.outer_iter().map(|pt| (pt[0], pt[1])).collect()).unwrap_or_default() };
+        let path = |a: &Array3<f64>, q: usize| -> Vec<(f64, f64)> {
+            a.outer_iter().nth(q).map(|t| t.outer_iter().map(|pt| (pt[0], pt[1])).collect()).unwrap_or_default()
+        };
         let observed = path(obs, *p);
         let truth = path(fut, *p);
         let mut all: Vec<(f64, f64)> = observed.iter().chain(&truth).copied().collect();
@@ -265,7 +276,9 @@ fn draw_rank_k<DB: DrawingBackend>(
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(plot_error)?;
         chart.configure_mesh().x_desc(unit).y_desc(unit).x_labels(4).y_labels(4).draw().map_err(plot_error)?;
-        chart.draw_series(LineSeries::new(observed.clone(), RGBColor(150, 150, 150).stroke_width(3))).map_err(plot_error)?;
+        chart
+            .draw_series(LineSeries::new(observed.clone(), RGBColor(150, 150, 150).stroke_width(3)))
+            .map_err(plot_error)?;
         let mut joined = vec![observed[observed.len() - 1]];
         joined.extend(&truth);
         chart.draw_series(LineSeries::new(joined, BLACK.stroke_width(3))).map_err(plot_error)?;

@@ -45,8 +45,15 @@ pub fn run(args: &Args) -> Result<()> {
         return Ok(());
     }
     let unit = args.dataset.unit();
-    println!("{} (coordinates in {unit}, moving = speed > {:.3} {unit}/step)", args.dataset, args.dataset.static_dist());
-    println!("{:<6} {:>6} {:>10} {:>12} {:>10} {:>8}", "split", "files", "sequences", "pedestrians", "nonlinear", "moving");
+    println!(
+        "{} (coordinates in {unit}, moving = speed > {:.3} {unit}/step)",
+        args.dataset,
+        args.dataset.static_dist()
+    );
+    println!(
+        "{:<6} {:>6} {:>10} {:>12} {:>10} {:>8}",
+        "split", "files", "sequences", "pedestrians", "nonlinear", "moving"
+    );
     for split in Split::ALL {
         let (name, v) = (split.name(), &splits[split.name()]);
         let n = |k: &str| v[k].as_u64().unwrap_or(0);

@@ -17,8 +17,8 @@
 //! ```
 
 use et_descriptor::{EtDescriptor, EtSpace, flatten, normalize};
-use linfa::prelude::Fit;
 use linfa::DatasetBase;
+use linfa::prelude::Fit;
 use linfa_clustering::KMeans;
 use linfa_clustering::KMeansInit;
 use ndarray::{Array2, ArrayView2, ArrayView3, Axis};

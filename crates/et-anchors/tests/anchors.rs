@@ -27,7 +27,8 @@ fn recovers_separated_clusters() {
 #[test]
 fn same_seed_same_anchors_other_seed_may_differ_but_still_valid() {
     let (points, _) = blobs();
-    let fit = |seed| Anchors::fit(points.view(), &AnchorParams::new(20).seed(seed).check().expect("valid")).expect("fit");
+    let fit =
+        |seed| Anchors::fit(points.view(), &AnchorParams::new(20).seed(seed).check().expect("valid")).expect("fit");
     assert_eq!(fit(3), fit(3));
     assert_eq!(fit(4).centers().dim(), (3, 20));
 }

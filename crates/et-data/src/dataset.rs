@@ -86,18 +86,10 @@ pub const GCS_SPLIT_FRAMES: [f64; 2] = [60_000.0, 80_000.0];
 
 impl Dataset {
     /// Every dataset, ETH/UCY first.
-    pub const ALL: [Dataset; 7] = [
-        Dataset::Eth,
-        Dataset::Hotel,
-        Dataset::Univ,
-        Dataset::Zara1,
-        Dataset::Zara2,
-        Dataset::Sdd,
-        Dataset::Gcs,
-    ];
+    pub const ALL: [Dataset; 7] =
+        [Dataset::Eth, Dataset::Hotel, Dataset::Univ, Dataset::Zara1, Dataset::Zara2, Dataset::Sdd, Dataset::Gcs];
     /// The five leave-one-out ETH/UCY scenes.
-    pub const ETH_UCY: [Dataset; 5] =
-        [Dataset::Eth, Dataset::Hotel, Dataset::Univ, Dataset::Zara1, Dataset::Zara2];
+    pub const ETH_UCY: [Dataset; 5] = [Dataset::Eth, Dataset::Hotel, Dataset::Univ, Dataset::Zara1, Dataset::Zara2];
 
     /// Lower-case name, as used on the command line and for folders.
     pub fn name(self) -> &'static str {
@@ -163,12 +155,29 @@ impl Dataset {
                 ),
             });
         }
-        Ok(SplitData {
-            dataset: self,
-            split,
-            files: recordings.into_iter().map(|r| r.path).collect(),
-            scenes,
-        })
+        Ok(SplitData { dataset: self, split, files: recordings.into_iter().map(|r| r.path).collect(), scenes })
+    }
+}
+
+impl Dataset {
+    /// Observations and futures of several splits, stacked in the given order (e.g. train + val,
+    /// the descriptor's fitting set).
+    ///
+    /// # Shapes
+    /// → `(N_total, obs_len, 2)`, `(N_total, pred_len, 2)`.
+    pub fn load_stacked(
+        self,
+        data_root: &Path,
+        splits: &[Split],
+        config: &SequenceConfig,
+    ) -> Result<(Array3<f64>, Array3<f64>)> {
+        let parts =
+            splits.iter().map(|&s| Ok(self.load(data_root, s, config)?.stacked())).collect::<Result<Vec<_>>>()?;
+        let cat = |pick: fn(&(Array3<f64>, Array3<f64>)) -> ArrayView3<'_, f64>| {
+            concatenate(Axis(0), &parts.iter().map(pick).collect::<Vec<_>>())
+                .expect("splits share their window lengths")
+        };
+        Ok((cat(|p| p.0.view()), cat(|p| p.1.view())))
     }
 }
 
@@ -181,14 +190,11 @@ impl fmt::Display for Dataset {
 impl FromStr for Dataset {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Dataset::ALL
-            .into_iter()
-            .find(|d| d.name() == s.to_ascii_lowercase())
-            .ok_or_else(|| Error::UnknownName {
-                what: "dataset",
-                name: s.to_string(),
-                expected: Dataset::ALL.map(Dataset::name).join(", "),
-            })
+        Dataset::ALL.into_iter().find(|d| d.name() == s.to_ascii_lowercase()).ok_or_else(|| Error::UnknownName {
+            what: "dataset",
+            name: s.to_string(),
+            expected: Dataset::ALL.map(Dataset::name).join(", "),
+        })
     }
 }
 
@@ -259,10 +265,7 @@ fn folder_recordings(folder: &Path) -> Result<Vec<Recording>> {
         return Err(Error::EmptySplit { path: folder.to_path_buf(), expected: "*.txt data file".into() });
     }
     paths.sort();
-    paths
-        .into_iter()
-        .map(|path| Ok(Recording { rows: read_rows(&path)?, path }))
-        .collect()
+    paths.into_iter().map(|path| Ok(Recording { rows: read_rows(&path)?, path })).collect()
 }
 
 /// SDD. Train and val come from the pixel training files: each recording's first
@@ -275,9 +278,10 @@ fn sdd_recordings(data_root: &Path, split: Split) -> Result<Vec<Recording>> {
         Split::Train | Split::Val => {
             let mut recordings = folder_recordings(&sdd.join("pixel/train"))?;
             for recording in &mut recordings {
-                let (lo, hi) = recording.rows.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
-                    (lo.min(r.frame), hi.max(r.frame))
-                });
+                let (lo, hi) = recording
+                    .rows
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| (lo.min(r.frame), hi.max(r.frame)));
                 let cutoff = lo + SDD_TRAIN_FRACTION * (hi - lo);
                 let mut track_start: HashMap<u64, f64> = HashMap::new();
                 for r in &recording.rows {
@@ -350,13 +354,11 @@ fn gcs_recordings(data_root: &Path, split: Split) -> Result<Vec<Recording>> {
     let path = data_root.join("gcs/raw/annotations.tsv");
     let text = std::fs::read_to_string(&path).map_err(io_error(&path))?;
     // The raw column order differs from the 4-column format: swap ped and frame after parsing.
-    let body: String = text
-        .lines()
-        .map(|l| if l.starts_with('#') { "" } else { l })
-        .collect::<Vec<_>>()
-        .join("\n");
+    let body: String = text.lines().map(|l| if l.starts_with('#') { "" } else { l }).collect::<Vec<_>>().join("\n");
     let raw = parse_rows(&body, &path)?;
-    let mut tracks: Vec<(f64, Vec<(f64, f64, f64)>)> = Vec::new();
+    // Per pedestrian: its id and its (frame, x, y) points.
+    type Track = (f64, Vec<(f64, f64, f64)>);
+    let mut tracks: Vec<Track> = Vec::new();
     let mut index_of: HashMap<u64, usize> = HashMap::new();
     for r in &raw {
         let (ped, frame) = (r.frame, r.ped);

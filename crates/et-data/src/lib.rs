@@ -17,8 +17,8 @@ mod reader;
 mod sequence;
 
 pub use dataset::{
-    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData,
-    default_data_root, read_sdd_ratios,
+    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, default_data_root,
+    read_sdd_ratios,
 };
 pub use error::{Error, Result};
 pub use reader::{Row, parse_rows, read_rows};

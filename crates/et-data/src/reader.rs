@@ -48,10 +48,7 @@ pub fn parse_rows(text: &str, path: &Path) -> Result<Vec<Row>> {
         };
         let fields: Vec<&str> = content.split_whitespace().collect();
         if fields.len() != COLUMNS.len() {
-            return Err(malformed(
-                format!("4 columns (frame ped x y), got {}", fields.len()),
-                content,
-            ));
+            return Err(malformed(format!("4 columns (frame ped x y), got {}", fields.len()), content));
         }
         let mut values = [0.0; 4];
         for ((value, field), name) in values.iter_mut().zip(&fields).zip(COLUMNS) {
@@ -69,9 +66,6 @@ pub fn parse_rows(text: &str, path: &Path) -> Result<Vec<Row>> {
 
 /// Reads and parses one `frame ped x y` file.
 pub fn read_rows(path: &Path) -> Result<Vec<Row>> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     parse_rows(&text, path)
 }

@@ -91,10 +91,7 @@ pub fn quadratic_fit_sse(xs: &[f64], ys: &[f64]) -> f64 {
     }
     let sse = |v: &[f64]| {
         let total: f64 = v.iter().map(|a| a * a).sum();
-        let explained: f64 = basis
-            .iter()
-            .map(|q| q.iter().zip(v).map(|(a, b)| a * b).sum::<f64>().powi(2))
-            .sum();
+        let explained: f64 = basis.iter().map(|q| q.iter().zip(v).map(|(a, b)| a * b).sum::<f64>().powi(2)).sum();
         (total - explained).max(0.0)
     };
     sse(xs) + sse(ys)
@@ -141,10 +138,8 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
         }
         window.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         // Qualifying pedestrians: exactly one row per frame of the window.
-        let qualifying: Vec<&[(f64, usize, &Row)]> = window
-            .chunk_by(|a, b| a.0 == b.0)
-            .filter(|group| group.len() == seq_len)
-            .collect();
+        let qualifying: Vec<&[(f64, usize, &Row)]> =
+            window.chunk_by(|a, b| a.0 == b.0).filter(|group| group.len() == seq_len).collect();
         if qualifying.len() < config.min_peds {
             continue;
         }

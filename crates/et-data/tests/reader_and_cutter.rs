@@ -36,7 +36,12 @@ fn wrong_column_count_names_the_line() {
 
 #[test]
 fn non_numbers_nan_and_infinity_are_rejected_with_the_column() {
-    for (text, column) in [("0 a 1 2", "pedestrian id"), ("0 1 nan 2", "x coordinate"), ("x 1 1 2", "frame id"), ("0 1 1 inf", "y coordinate")] {
+    for (text, column) in [
+        ("0 a 1 2", "pedestrian id"),
+        ("0 1 nan 2", "x coordinate"),
+        ("x 1 1 2", "frame id"),
+        ("0 1 1 inf", "y coordinate"),
+    ] {
         let (line, expected) = malformed(&format!("0 9 0 0\n{text}"));
         assert_eq!(line, 2, "{text}");
         assert!(expected.contains(column), "{text}: {expected}");
@@ -99,18 +104,18 @@ fn cutter_keeps_windows_with_two_pedestrians_present_throughout() {
 #[test]
 fn consecutive_unique_frames_are_time_steps_even_across_gaps() {
     // Frames 0..10 and 20..30 (a gap of 100 frame ids): still 20 consecutive unique frames.
-    let text: String = [1, 2]
-        .iter()
-        .flat_map(|&p| (0..10).chain(20..30).map(move |t| format!("{} {p} {t} {p}\n", t * 10)))
-        .collect();
-    let scenes = cut_sequences(&parse(&text).expect("valid"), Path::new("s"), 0, &SequenceConfig::default()).expect("cut");
+    let text: String =
+        [1, 2].iter().flat_map(|&p| (0..10).chain(20..30).map(move |t| format!("{} {p} {t} {p}\n", t * 10))).collect();
+    let scenes =
+        cut_sequences(&parse(&text).expect("valid"), Path::new("s"), 0, &SequenceConfig::default()).expect("cut");
     assert_eq!(scenes.len(), 1);
 }
 
 #[test]
 fn values_are_rounded_to_four_decimals_half_to_even() {
     let text = walker(1, 0, 20, 0.123_456_78) + &walker(2, 0, 20, 0.0);
-    let scenes = cut_sequences(&parse(&text).expect("valid"), Path::new("s"), 0, &SequenceConfig::default()).expect("cut");
+    let scenes =
+        cut_sequences(&parse(&text).expect("valid"), Path::new("s"), 0, &SequenceConfig::default()).expect("cut");
     assert_eq!(scenes[0].obs[[0, 1, 0]], 0.1235);
     assert_eq!(scenes[0].obs[[0, 2, 0]], 0.2469);
 }
@@ -127,7 +132,7 @@ fn duplicate_pedestrian_in_a_frame_is_an_error_with_both_lines() {
 #[test]
 fn nonlinear_flag_uses_quadratic_residuals() {
     // A parabola has zero quadratic residual however curved it is.
-    let xs: Vec<f64> = (0..12).map(|t| f64::from(t)).collect();
+    let xs: Vec<f64> = (0..12).map(f64::from).collect();
     let ys: Vec<f64> = (0..12).map(|t| 0.3 * f64::from(t * t)).collect();
     assert!(quadratic_fit_sse(&xs, &ys) < 1e-9);
     // A zig-zag of ±0.05 has residual ≈ 12 · 0.05² = 0.03 ≥ 0.02.

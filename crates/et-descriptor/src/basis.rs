@@ -75,11 +75,7 @@ impl TruncatedBasis {
         let (u, sigma, _) = matrix.to_owned().svd(true, false)?;
         let mut u = u.expect("U was requested").slice(s![.., ..k]).to_owned();
         for mut column in u.axis_iter_mut(Axis(1)) {
-            let pivot = column
-                .iter()
-                .copied()
-                .reduce(|a, b| if b.abs() > a.abs() { b } else { a })
-                .unwrap_or(1.0);
+            let pivot = column.iter().copied().reduce(|a, b| if b.abs() > a.abs() { b } else { a }).unwrap_or(1.0);
             if pivot < 0.0 {
                 column.mapv_inplace(|v| -v);
             }
@@ -131,10 +127,7 @@ impl TruncatedBasis {
                 reason: format!("must be in 1..={}", self.k()),
             });
         }
-        Ok(Self {
-            u: self.u.slice(s![.., ..k]).to_owned(),
-            singular_values: self.singular_values[..k].to_vec(),
-        })
+        Ok(Self { u: self.u.slice(s![.., ..k]).to_owned(), singular_values: self.singular_values[..k].to_vec() })
     }
 
     /// Coefficients `C = U_kᵀ X`.

@@ -134,9 +134,7 @@ fn clamped_knots(segments: usize, degree: usize) -> Vec<f64> {
 /// the right end `t = 1` belongs to the last non-empty knot span.
 fn bspline_basis(knots: &[f64], degree: usize, n: usize, t: f64) -> Vec<f64> {
     let last_span = (0..knots.len() - 1).rev().find(|&i| knots[i] < knots[i + 1]).unwrap_or(0);
-    let span = (0..knots.len() - 1)
-        .find(|&i| knots[i] <= t && t < knots[i + 1])
-        .unwrap_or(last_span);
+    let span = (0..knots.len() - 1).find(|&i| knots[i] <= t && t < knots[i + 1]).unwrap_or(last_span);
     // Degree-0 functions, then raise the degree.
     let mut values: Vec<f64> = (0..knots.len() - 1).map(|i| if i == span { 1.0 } else { 0.0 }).collect();
     for p in 1..=degree {
@@ -287,9 +285,10 @@ pub fn fit_official(curve: Curve, trajs: ArrayView3<f64>, settings: OfficialFit)
     let groups: Vec<LaneGroup> = (0..n.div_ceil(LANES))
         .map(|g| {
             let mut traj = vec![[0.0f32; LANES]; rows];
-            for l in 0..LANES.min(n - g * LANES) {
-                for (i, &v) in trajs.index_axis(Axis(0), g * LANES + l).iter().enumerate() {
-                    traj[i][l] = v as f32;
+            let peds = trajs.slice(ndarray::s![g * LANES..n.min((g + 1) * LANES), .., ..]);
+            for (l, ped) in peds.outer_iter().enumerate() {
+                for (row, &v) in traj.iter_mut().zip(ped.iter()) {
+                    row[l] = v as f32;
                 }
             }
             LaneGroup::new(traj, ncp)

@@ -116,11 +116,7 @@ impl EtSpace {
             }
             EtDescriptor::fit(obs.select(Axis(0), &rows).view(), fut.select(Axis(0), &rows).view(), k, mode)
         };
-        Ok(Self {
-            moving: group(true, NormMode::MOVING)?,
-            stationary: group(false, NormMode::STATIC)?,
-            static_dist,
-        })
+        Ok(Self { moving: group(true, NormMode::MOVING)?, stationary: group(false, NormMode::STATIC)?, static_dist })
     }
 
     /// The descriptor of each pedestrian's group.

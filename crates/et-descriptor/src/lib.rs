@@ -40,7 +40,11 @@ pub use normalize::{NormMode, NormParams, denormalize, fit_params, mirror_y, mov
 /// `a`, `b`: `(N, T, 2)` → scalar.
 pub fn mean_point_error(a: ndarray::ArrayView3<f64>, b: ndarray::ArrayView3<f64>) -> Result<f64> {
     if a.shape() != b.shape() {
-        return Err(Error::Shape { what: "reconstruction", expected: format!("{:?}", b.shape()), got: a.shape().to_vec() });
+        return Err(Error::Shape {
+            what: "reconstruction",
+            expected: format!("{:?}", b.shape()),
+            got: a.shape().to_vec(),
+        });
     }
     let (n, t, _) = a.dim();
     let total: f64 = ndarray::Zip::from(a.lanes(ndarray::Axis(2)))

@@ -59,11 +59,7 @@ pub fn fit_params(obs: ArrayView3<f64>, mode: NormMode) -> Result<Vec<NormParams
     check_trajectories("obs", obs.shape(), None)?;
     let t = obs.shape()[1];
     if t < 3 {
-        return Err(crate::Error::Shape {
-            what: "obs",
-            expected: "(N, T ≥ 3, 2)".into(),
-            got: obs.shape().to_vec(),
-        });
+        return Err(crate::Error::Shape { what: "obs", expected: "(N, T ≥ 3, 2)".into(), got: obs.shape().to_vec() });
     }
     Ok(obs
         .outer_iter()

@@ -15,7 +15,11 @@ fn trajectories(n: usize, t: usize) -> Array3<f64> {
         let speed = 0.2 + 0.05 * (pf % 7.0);
         let bend = 0.01 * ((pf * 1.3).sin()) * kf * kf;
         let (along, across) = (speed * kf, bend);
-        if d == 0 { 3.0 + along * heading.cos() - across * heading.sin() } else { -1.0 + along * heading.sin() + across * heading.cos() }
+        if d == 0 {
+            3.0 + along * heading.cos() - across * heading.sin()
+        } else {
+            -1.0 + along * heading.sin() + across * heading.cos()
+        }
     })
 }
 
@@ -82,7 +86,10 @@ fn singular_vectors_are_orthonormal_and_full_rank_reconstructs_exactly() {
     // Truncation only loses information: errors fall with k.
     let errors: Vec<f64> = [1, 2, 4, 6, 12]
         .iter()
-        .map(|&k| mean_point_error(full.truncated(k).expect("k").approximate(trajs.view()).expect("a").view(), trajs.view()).expect("e"))
+        .map(|&k| {
+            mean_point_error(full.truncated(k).expect("k").approximate(trajs.view()).expect("a").view(), trajs.view())
+                .expect("e")
+        })
         .collect();
     assert!(errors.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{errors:?}");
 }
@@ -112,7 +119,12 @@ fn et_descriptor_round_trips_futures_in_its_span() {
 
 #[test]
 fn curve_bases_are_partitions_of_unity_and_interpolate_the_ends() {
-    for curve in [Curve::Linear, Curve::Bezier { degree: 5 }, Curve::BSpline { segments: 5, degree: 3 }, Curve::BSpline { segments: 3, degree: 1 }] {
+    for curve in [
+        Curve::Linear,
+        Curve::Bezier { degree: 5 },
+        Curve::BSpline { segments: 5, degree: 3 },
+        Curve::BSpline { segments: 3, degree: 1 },
+    ] {
         let b = curve.basis(12);
         for row in b.rows() {
             assert_abs_diff_eq!(row.sum(), 1.0, epsilon = 1e-12);
@@ -157,7 +169,9 @@ fn official_fit_starts_on_the_chord_and_never_beats_least_squares() {
     let one = error(&fit_official(curve, norm.view(), OfficialFit { iterations: 1, lr: 1e-4 }).expect("fit"));
     let many = error(&fit_official(curve, norm.view(), OfficialFit { iterations: 3000, lr: 1e-4 }).expect("fit"));
     // Iteration 1 is the chord: an evenly spaced straight line from the first to the last point.
-    let chord = Array3::from_shape_fn(norm.raw_dim(), |(p, k, d)| norm[[p, 0, d]] + (norm[[p, 11, d]] - norm[[p, 0, d]]) * k as f64 / 11.0);
+    let chord = Array3::from_shape_fn(norm.raw_dim(), |(p, k, d)| {
+        norm[[p, 0, d]] + (norm[[p, 11, d]] - norm[[p, 0, d]]) * k as f64 / 11.0
+    });
     assert_abs_diff_eq!(one, error(&chord), epsilon = 1e-5);
     assert!(many < one, "the best of 3000 iterations ({many}) improves on the chord ({one})");
     // The L2-sum optimum can be below the least-squares (sum of squares) fit, but not by much.

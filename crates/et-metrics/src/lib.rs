@@ -76,8 +76,11 @@ fn sample_ade(errors: &Array3<f64>) -> ndarray::Array2<f64> {
 /// # Shapes
 /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)` → `N`.
 pub fn ade(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
-    let a = sample_ade(&point_errors(pred, gt)?);
-    Ok(a.axis_iter(Axis(1)).map(|col| argmin(col.iter().copied()).1).collect())
+    Ok(ade_from(&sample_ade(&point_errors(pred, gt)?)))
+}
+
+fn ade_from(sample_ade: &ndarray::Array2<f64>) -> Vec<f64> {
+    sample_ade.axis_iter(Axis(1)).map(|col| argmin(col.iter().copied()).1).collect()
 }
 
 /// Best-of-S final displacement error per pedestrian: `min_s e[s, n, T]`, chosen independently of
@@ -86,14 +89,13 @@ pub fn ade(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
 /// # Shapes
 /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)` → `N`.
 pub fn fde(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
-    Ok(best_fde_samples(pred, gt)?.into_iter().map(|(_, e)| e).collect())
+    Ok(best_fde_samples(&point_errors(pred, gt)?).into_iter().map(|(_, e)| e).collect())
 }
 
 /// For each pedestrian the sample with the lowest final error, and that error.
-fn best_fde_samples(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<(usize, f64)>> {
-    let e = point_errors(pred, gt)?;
+fn best_fde_samples(e: &Array3<f64>) -> Vec<(usize, f64)> {
     let last = e.shape()[2] - 1;
-    Ok((0..e.shape()[1]).map(|p| argmin((0..e.shape()[0]).map(|s| e[[s, p, last]]))).collect())
+    (0..e.shape()[1]).map(|p| argmin((0..e.shape()[0]).map(|s| e[[s, p, last]]))).collect()
 }
 
 /// ADE of each pedestrian's best-FDE sample (one sample for both numbers).
@@ -101,8 +103,12 @@ fn best_fde_samples(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<(u
 /// # Shapes
 /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)` → `N`.
 pub fn ade_of_best_fde(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
-    let a = sample_ade(&point_errors(pred, gt)?);
-    Ok(best_fde_samples(pred, gt)?.into_iter().enumerate().map(|(p, (s, _))| a[[s, p]]).collect())
+    let e = point_errors(pred, gt)?;
+    Ok(ade_of_best_fde_from(&sample_ade(&e), &best_fde_samples(&e)))
+}
+
+fn ade_of_best_fde_from(sample_ade: &ndarray::Array2<f64>, best: &[(usize, f64)]) -> Vec<f64> {
+    best.iter().enumerate().map(|(p, &(s, _))| sample_ade[[s, p]]).collect()
 }
 
 /// Pearson correlation of two series; NaN (a constant series) becomes 0, the result is clamped
@@ -123,8 +129,12 @@ pub fn pearson(a: &[f64], b: &[f64]) -> f64 {
 /// # Shapes
 /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)` → `N`.
 pub fn tcc(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
-    Ok(best_fde_samples(pred, gt)?
-        .into_iter()
+    Ok(tcc_from(pred, gt, &best_fde_samples(&point_errors(pred, gt)?)))
+}
+
+fn tcc_from(pred: ArrayView4<f64>, gt: ArrayView3<f64>, best: &[(usize, f64)]) -> Vec<f64> {
+    best.iter()
+        .copied()
         .enumerate()
         .map(|(p, (s, _))| {
             (0..2)
@@ -136,7 +146,7 @@ pub fn tcc(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<Vec<f64>> {
                 .sum::<f64>()
                 / 2.0
         })
-        .collect())
+        .collect()
 }
 
 /// Collision rate per pedestrian, in percent of samples: sample `s` of pedestrian `n` collides when
@@ -160,7 +170,9 @@ pub fn collision_rate(pred: ArrayView4<f64>, distance: f64) -> Vec<f64> {
         let paths: Vec<Vec<[f64; 2]>> = (0..n).map(|p| (0..dense).map(|k| point(s, p, k)).collect()).collect();
         for a in 0..n {
             let collides = (0..n).any(|b| {
-                b != a && (0..dense).any(|k| (paths[a][k][0] - paths[b][k][0]).hypot(paths[a][k][1] - paths[b][k][1]) < distance)
+                b != a
+                    && (0..dense)
+                        .any(|k| (paths[a][k][0] - paths[b][k][0]).hypot(paths[a][k][1] - paths[b][k][1]) < distance)
             });
             hits[a] += usize::from(collides);
         }
@@ -175,13 +187,16 @@ pub fn collision_rate(pred: ArrayView4<f64>, distance: f64) -> Vec<f64> {
 /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)` → `(N, N)` as (JADE, JFDE) vectors.
 pub fn joint(pred: ArrayView4<f64>, gt: ArrayView3<f64>) -> Result<(Vec<f64>, Vec<f64>)> {
     let e = point_errors(pred, gt)?;
-    let a = sample_ade(&e);
+    Ok(joint_from(&e, &sample_ade(&e)))
+}
+
+fn joint_from(e: &Array3<f64>, a: &ndarray::Array2<f64>) -> (Vec<f64>, Vec<f64>) {
     let f = e.index_axis(Axis(2), e.shape()[2] - 1).to_owned();
     let pick = |m: &ndarray::Array2<f64>| {
         let (s, _) = argmin(m.axis_iter(Axis(0)).map(|row| row.mean().unwrap_or(0.0)));
         m.row(s).to_vec()
     };
-    Ok((pick(&a), pick(&f)))
+    (pick(a), pick(&f))
 }
 
 /// Every metric of one scene, per pedestrian.
@@ -209,15 +224,18 @@ impl PedMetrics {
     /// # Shapes
     /// `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)`.
     pub fn of_scene(pred: ArrayView4<f64>, gt: ArrayView3<f64>, collision_distance: f64) -> Result<Self> {
-        let (jade, jfde) = joint(pred, gt)?;
+        let e = point_errors(pred, gt)?;
+        let a = sample_ade(&e);
+        let best = best_fde_samples(&e);
+        let (jade, jfde) = joint_from(&e, &a);
         Ok(Self {
-            ade: ade(pred, gt)?,
-            fde: fde(pred, gt)?,
-            tcc: tcc(pred, gt)?,
+            ade: ade_from(&a),
+            fde: best.iter().map(|&(_, f)| f).collect(),
+            tcc: tcc_from(pred, gt, &best),
             col: collision_rate(pred, collision_distance),
             jade,
             jfde,
-            ade_of_best_fde: ade_of_best_fde(pred, gt)?,
+            ade_of_best_fde: ade_of_best_fde_from(&a, &best),
         })
     }
 

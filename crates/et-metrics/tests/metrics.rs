@@ -56,7 +56,13 @@ fn collision_checks_the_first_dense_points_of_the_same_sample() {
     let pred = Array4::from_shape_fn((2, 2, 12, 2), |(s, p, t, d)| match (s, d) {
         (_, 0) => t as f64,
         (0, _) => 0.1 * p as f64,
-        (_, _) => if t < 4 { p as f64 } else { 0.0 },
+        (_, _) => {
+            if t < 4 {
+                p as f64
+            } else {
+                0.0
+            }
+        }
     });
     let col = collision_rate(pred.view(), 0.2);
     assert_eq!(col, [50.0, 50.0]);
@@ -75,8 +81,20 @@ fn collisions_between_densified_points_are_found() {
     // Ped 0 goes (0,0)→(1,0); ped 1 goes (1,0.0)→(0,0) offset 0.15 in y: they pass at t = 0.5, which
     // only the sub-steps see (the frames are 1 apart).
     let pred = Array4::from_shape_fn((1, 2, 12, 2), |(_, p, t, d)| match (p, d) {
-        (0, 0) => if t == 0 { 0.0 } else { 1.0 },
-        (1, 0) => if t == 0 { 1.0 } else { 0.0 },
+        (0, 0) => {
+            if t == 0 {
+                0.0
+            } else {
+                1.0
+            }
+        }
+        (1, 0) => {
+            if t == 0 {
+                1.0
+            } else {
+                0.0
+            }
+        }
         (1, _) => 0.15 + 10.0 * t.saturating_sub(1) as f64,
         _ => 10.0 * t.saturating_sub(1) as f64,
     });
