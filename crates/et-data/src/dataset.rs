@@ -171,13 +171,17 @@ impl Dataset {
         splits: &[Split],
         config: &SequenceConfig,
     ) -> Result<(Array3<f64>, Array3<f64>)> {
-        let parts =
-            splits.iter().map(|&s| Ok(self.load(data_root, s, config)?.stacked())).collect::<Result<Vec<_>>>()?;
-        let cat = |pick: fn(&(Array3<f64>, Array3<f64>)) -> ArrayView3<'_, f64>| {
-            concatenate(Axis(0), &parts.iter().map(pick).collect::<Vec<_>>())
-                .expect("splits share their window lengths")
+        let (obs, fut): (Vec<_>, Vec<_>) = splits
+            .iter()
+            .map(|&s| Ok(self.load(data_root, s, config)?.stacked()))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .unzip();
+        let cat = |parts: &[Array3<f64>]| {
+            let views: Vec<ArrayView3<f64>> = parts.iter().map(Array3::view).collect();
+            concatenate(Axis(0), &views).expect("splits share their window lengths")
         };
-        Ok((cat(|p| p.0.view()), cat(|p| p.1.view())))
+        Ok((cat(&obs), cat(&fut)))
     }
 }
 
