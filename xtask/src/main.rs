@@ -5,6 +5,7 @@
 
 mod provenance;
 mod table1;
+mod table2;
 
 use clap::{Parser, Subcommand};
 
@@ -28,10 +29,13 @@ enum Command {
 enum Table {
     /// Table 1: reconstruction error of each descriptor on each scene's test split (mm).
     Table1(table1::Args),
+    /// Table 2: backbones in Euclidean and ET space on ETH/UCY (resumable cells).
+    Table2(table2::Args),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
+        Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
     }
 }

@@ -129,10 +129,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!("joint ADE / FDE   {:.4} / {:.4}   (one sample chosen per scene)", m.jade, m.jfde);
     println!("ADE of best-FDE   {:.4}   (the sample that minimises FDE)", m.ade_of_best_fde);
     if let Some(out) = &args.json {
-        let text = serde_json::to_string_pretty(&report(&metrics))?;
-        let tmp = out.with_extension("json.tmp");
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
+        crate::write_atomic(out, serde_json::to_string_pretty(&report(&metrics))?.as_bytes())?;
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 mod evaluate;
 mod plot;
 mod stats;
+mod train;
 
 use std::path::PathBuf;
 
@@ -20,6 +21,12 @@ struct Cli {
 enum Command {
     /// Score predictions from any model: best-of-S ADE/FDE, TCC, collision rate, joint ADE/FDE.
     Evaluate(evaluate::Args),
+    /// Train a model from a JSON config (resumable).
+    Train(train::TrainArgs),
+    /// Test metrics of a checkpoint (same JSON as `evaluate`).
+    Test(train::TestArgs),
+    /// Futures for a scene of your own.
+    Predict(train::PredictArgs),
     /// Dataset commands.
     Data {
         #[command(subcommand)]
@@ -53,10 +60,21 @@ impl DataDir {
     }
 }
 
+/// Writes a file through a temporary name and a rename.
+pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    std::fs::write(&tmp, contents).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Evaluate(args) => evaluate::run(&args),
         Command::Data { command: DataCommand::Stats(args) } => stats::run(&args),
         Command::Plot { figure } => plot::run(&figure),
+        Command::Train(args) => train::run_train(&args),
+        Command::Test(args) => train::run_test(&args),
+        Command::Predict(args) => train::run_predict(&args),
     }
 }

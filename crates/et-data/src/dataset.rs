@@ -171,17 +171,8 @@ impl Dataset {
         splits: &[Split],
         config: &SequenceConfig,
     ) -> Result<(Array3<f64>, Array3<f64>)> {
-        let (obs, fut): (Vec<_>, Vec<_>) = splits
-            .iter()
-            .map(|&s| Ok(self.load(data_root, s, config)?.stacked()))
-            .collect::<Result<Vec<_>>>()?
-            .into_iter()
-            .unzip();
-        let cat = |parts: &[Array3<f64>]| {
-            let views: Vec<ArrayView3<f64>> = parts.iter().map(Array3::view).collect();
-            concatenate(Axis(0), &views).expect("splits share their window lengths")
-        };
-        Ok((cat(&obs), cat(&fut)))
+        let loaded = splits.iter().map(|&s| self.load(data_root, s, config)).collect::<Result<Vec<_>>>()?;
+        Ok(stack_splits(&loaded.iter().collect::<Vec<_>>()))
     }
 }
 
@@ -207,6 +198,19 @@ pub fn default_data_root() -> PathBuf {
     std::env::var_os("EIGENTRAJ_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data"))
+}
+
+/// Observations and futures of several splits, stacked in order.
+///
+/// # Shapes
+/// → `(N_total, obs_len, 2)`, `(N_total, pred_len, 2)`.
+pub fn stack_splits(splits: &[&SplitData]) -> (Array3<f64>, Array3<f64>) {
+    let (obs, fut): (Vec<_>, Vec<_>) = splits.iter().map(|s| s.stacked()).unzip();
+    let cat = |parts: &[Array3<f64>]| {
+        let views: Vec<ArrayView3<f64>> = parts.iter().map(Array3::view).collect();
+        concatenate(Axis(0), &views).expect("splits share their window lengths")
+    };
+    (cat(&obs), cat(&fut))
 }
 
 /// A split cut into scenes.

@@ -18,7 +18,7 @@ mod sequence;
 
 pub use dataset::{
     Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, default_data_root,
-    read_sdd_ratios,
+    read_sdd_ratios, stack_splits,
 };
 pub use error::{Error, Result};
 pub use reader::{Row, parse_rows, read_rows};

@@ -1,0 +1,116 @@
+//! `eigentraj train`, `test` and `predict`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use et_data::{SequenceConfig, cut_sequences, read_rows};
+use et_train::{RunOptions, TrainConfig, load_trained, metrics_json, train};
+use serde_json::json;
+
+/// Options of `train`.
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// JSON config with the official keys (unknown keys are an error; missing ones take defaults).
+    #[arg(long)]
+    config: PathBuf,
+    /// Run folder (checkpoints `latest/` and `best/`); rerunning resumes it.
+    #[arg(long, default_value = "runs/train")]
+    dir: PathBuf,
+    /// Stop after this many epochs in this invocation (rerun to continue).
+    #[arg(long)]
+    stop_after: Option<usize>,
+    /// Use only the first N scenes of train and val (quick checks).
+    #[arg(long)]
+    scene_limit: Option<usize>,
+}
+
+/// Options of `test`.
+#[derive(clap::Args)]
+pub struct TestArgs {
+    /// Snapshot folder (`<run>/best`).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Also write the metrics (same JSON as `evaluate`).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// Options of `predict`.
+#[derive(clap::Args)]
+pub struct PredictArgs {
+    /// Snapshot folder (`<run>/best`).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// A scene in the 4-column `frame ped x y` format.
+    #[arg(long)]
+    input: PathBuf,
+    /// Write the futures as JSON here (default: stdout).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// Runs `train`.
+pub fn run_train(args: &TrainArgs) -> Result<()> {
+    let text =
+        std::fs::read_to_string(&args.config).with_context(|| format!("{}: cannot read", args.config.display()))?;
+    let config = TrainConfig::from_json(&text, &args.config.display().to_string())?;
+    eprintln!("config (defaults filled in):\n{}", serde_json::to_string_pretty(&config)?);
+    let options = RunOptions { scene_limit: args.scene_limit, stop_after: args.stop_after, progress: true };
+    let summary = train(&config, &args.dir, &options)?;
+    println!(
+        "epochs {}{}  best val min-FDE {:.4} (epoch {})  {:.2} s per training epoch",
+        summary.epochs,
+        if summary.finished { " (finished)" } else { " (resumable)" },
+        summary.best_val_fde,
+        summary.best_epoch,
+        summary.train_seconds_per_epoch
+    );
+    Ok(())
+}
+
+/// Runs `test`.
+pub fn run_test(args: &TestArgs) -> Result<()> {
+    let trained = load_trained(&args.checkpoint)?;
+    let metrics = trained.test(None)?;
+    let m = metrics.mean();
+    println!(
+        "ADE {:.4}  FDE {:.4}  TCC {:.4}  COL {:.3} %  ({} pedestrians)",
+        m.ade,
+        m.fde,
+        m.tcc,
+        m.col,
+        metrics.len()
+    );
+    if let Some(out) = &args.json {
+        crate::write_atomic(out, serde_json::to_string_pretty(&metrics_json(&metrics))?.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Runs `predict`: every pedestrian present in all observed steps of the last window.
+pub fn run_predict(args: &PredictArgs) -> Result<()> {
+    let trained = load_trained(&args.checkpoint)?;
+    let obs_len = trained.config.obs_len;
+    let rows = read_rows(&args.input)?;
+    // The last `obs_len` frames of the file, with everyone present in all of them.
+    let sequence = SequenceConfig { obs_len, pred_len: 0, min_peds: 1, ..SequenceConfig::default() };
+    let windows = cut_sequences(&rows, &args.input, 0, &sequence)?;
+    let Some(last) = windows.last() else {
+        bail!("{}: no pedestrian is present in {obs_len} consecutive frames", args.input.display());
+    };
+    let futures = trained.predict(last.obs.view())?;
+    let value = json!({
+        "start_frame": last.start_frame,
+        "peds": last.ped_ids,
+        "obs": last.obs.outer_iter().map(|p| p.outer_iter().map(|q| q.to_vec()).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "pred": futures.outer_iter().map(|s| s.outer_iter().map(|p| p.outer_iter().map(|q| q.to_vec()).collect::<Vec<_>>()).collect::<Vec<_>>()).collect::<Vec<_>>(),
+    });
+    let text = serde_json::to_string_pretty(&value)?;
+    match &args.json {
+        Some(out) => crate::write_atomic(out, text.as_bytes()),
+        None => {
+            println!("{text}");
+            Ok(())
+        }
+    }
+}

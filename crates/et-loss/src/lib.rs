@@ -1,0 +1,64 @@
+//! Losses of EigenTrajectory (reference §4.1) and of the Euclidean Gaussian baselines.
+//!
+//! (Not run by `cargo test`: doctest binaries live outside the rpath that finds libtorch; the
+//! same code runs in this crate's tests.)
+//!
+//! ```no_run,standalone_crate
+//! use et_loss::{EtLoss, et_loss};
+//! use tch::{Kind, Tensor};
+//!
+//! // One pedestrian, two samples: sample 1 is exact, so every winner-takes-all term is 0.
+//! let gt = Tensor::ones([1, 12, 2], (Kind::Float, tch::Device::Cpu));
+//! let pred = Tensor::stack(&[gt.zeros_like(), gt.copy()], 0); // (2, 1, 12, 2)
+//! let c_gt = Tensor::zeros([6, 1], (Kind::Float, tch::Device::Cpu));
+//! let c_hat = Tensor::zeros([6, 1, 2], (Kind::Float, tch::Device::Cpu));
+//! let EtLoss { total, .. } = et_loss(&c_hat, &c_gt, &pred, &gt);
+//! assert_eq!(total.double_value(&[]), 0.0);
+//! ```
+
+use tch::{Kind, Tensor};
+
+/// The three terms and their sum.
+pub struct EtLoss {
+    /// `coeff + ade + fde`, with NaN replaced by 0 (the reference's guard).
+    pub total: Tensor,
+    /// `mean_n min_s ‖ĉ − c‖₂` in normalised units.
+    pub coeff: Tensor,
+    /// `mean_n min_s mean_t ‖Ŷ − Y‖₂`.
+    pub ade: Tensor,
+    /// `mean_n min_s ‖Ŷ_T − Y_T‖₂`.
+    pub fde: Tensor,
+}
+
+/// EigenTrajectory's loss: three winner-takes-all terms, each with its own best sample.
+///
+/// # Shapes
+/// `c_hat`: `(k, N, S)`, `c_gt`: `(k, N)`, `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)`.
+pub fn et_loss(c_hat: &Tensor, c_gt: &Tensor, pred: &Tensor, gt: &Tensor) -> EtLoss {
+    let coeff = (c_hat - c_gt.unsqueeze(2)).norm_scalaropt_dim(2, [0], false).min_dim(1, false).0.mean(Kind::Float);
+    let errors = (pred - gt.unsqueeze(0)).norm_scalaropt_dim(2, [3], false); // (S, N, T)
+    let ade = errors.mean_dim(&[2i64][..], false, Kind::Float).min_dim(0, false).0.mean(Kind::Float);
+    let fde = errors.select(2, -1).min_dim(0, false).0.mean(Kind::Float);
+    let sum = &coeff + &ade + &fde;
+    let total = sum.zeros_like().where_self(&sum.isnan(), &sum);
+    EtLoss { total, coeff, ade, fde }
+}
+
+/// Per-element negative log-likelihood of displacements under bivariate Gaussians, clamped as the
+/// original Social-STGCNN: `−log(max(pdf, 1e-20))`, averaged over all elements.
+///
+/// `params` holds the raw head outputs `(μx, μy, log σx, log σy, atanh ρ)` in its last dimension.
+///
+/// # Shapes
+/// `params`: `(T, N, 5)`, `target`: `(T, N, 2)` → scalar.
+pub fn bivariate_nll(params: &Tensor, target: &Tensor) -> Tensor {
+    let (mu_x, mu_y) = (params.select(2, 0), params.select(2, 1));
+    let (sx, sy, rho) = (params.select(2, 2).exp(), params.select(2, 3).exp(), params.select(2, 4).tanh());
+    let dx = target.select(2, 0) - mu_x;
+    let dy = target.select(2, 1) - mu_y;
+    let sxsy = &sx * &sy;
+    let z: Tensor = (&dx / &sx).square() + (&dy / &sy).square() - &rho * &dx * &dy * 2.0 / &sxsy;
+    let neg_rho: Tensor = -rho.square() + 1.0;
+    let pdf = (-z / (&neg_rho * 2.0)).exp() / (sxsy * neg_rho.sqrt() * (2.0 * std::f64::consts::PI));
+    -pdf.clamp_min(1e-20).log().mean(Kind::Float)
+}

@@ -1,0 +1,53 @@
+//! Losses on hand-computed cases.
+
+use et_loss::{bivariate_nll, et_loss};
+use tch::{Kind, Tensor};
+
+fn t(values: &[f32], shape: &[i64]) -> Tensor {
+    Tensor::from_slice(values).view(shape)
+}
+
+#[test]
+fn each_term_takes_its_own_best_sample() {
+    // One pedestrian, 2 steps, 2 samples. gt: (0,0), (1,0).
+    let gt = t(&[0.0, 0.0, 1.0, 0.0], &[1, 2, 2]);
+    // Sample 0: off by 1 in y at both steps → ADE 1, FDE 1.
+    // Sample 1: exact at step 1, off by 3 at step 2 → ADE 1.5, FDE 3... and then sample 0 wins both;
+    // make sample 1 win the ADE instead: step 1 exact, step 2 off by 1.8 → ADE 0.9, FDE 1.8.
+    let pred = t(&[0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.8], &[2, 1, 2, 2]);
+    // Coefficients (k = 2): gt (0, 0); sample 0 at (3, 4) → 5, sample 1 at (0, 2) → 2.
+    let c_gt = t(&[0.0, 0.0], &[2, 1]);
+    let c_hat = t(&[3.0, 0.0, 4.0, 2.0], &[2, 1, 2]);
+    let loss = et_loss(&c_hat, &c_gt, &pred, &gt);
+    let v = |x: &Tensor| x.double_value(&[]);
+    assert!((v(&loss.coeff) - 2.0).abs() < 1e-6);
+    assert!((v(&loss.ade) - 0.9).abs() < 1e-6);
+    assert!((v(&loss.fde) - 1.0).abs() < 1e-6);
+    assert!((v(&loss.total) - 3.9).abs() < 1e-6);
+}
+
+#[test]
+fn nan_total_is_replaced_by_zero() {
+    let gt = t(&[0.0, 0.0], &[1, 1, 2]);
+    let pred = t(&[f32::NAN, 0.0], &[1, 1, 1, 2]);
+    let zero = Tensor::zeros([1, 1], (Kind::Float, tch::Device::Cpu));
+    let loss = et_loss(&zero.unsqueeze(2), &zero, &pred, &gt);
+    assert_eq!(loss.total.double_value(&[]), 0.0);
+    assert!(loss.ade.double_value(&[]).is_nan());
+}
+
+#[test]
+fn gaussian_nll_at_the_mean_of_a_standard_normal_is_log_two_pi() {
+    // μ = 0, σ = 1 (log σ = 0), ρ = 0: pdf(0) = 1 / 2π.
+    let params = Tensor::zeros([1, 1, 5], (Kind::Float, tch::Device::Cpu));
+    let target = Tensor::zeros([1, 1, 2], (Kind::Float, tch::Device::Cpu));
+    let nll = bivariate_nll(&params, &target).double_value(&[]);
+    assert!((nll - (2.0 * std::f64::consts::PI).ln()).abs() < 1e-5, "{nll}");
+    // One standard deviation off in x: z = 1, NLL grows by 1/2.
+    let target = t(&[1.0, 0.0], &[1, 1, 2]);
+    let nll1 = bivariate_nll(&params, &target).double_value(&[]);
+    assert!((nll1 - nll - 0.5).abs() < 1e-5, "{nll1}");
+    // Far away the density is clamped at 1e-20: −ln(1e-20) = 46.05.
+    let target = t(&[100.0, 0.0], &[1, 1, 2]);
+    assert!((bivariate_nll(&params, &target).double_value(&[]) - 46.0517).abs() < 1e-3);
+}

@@ -1,0 +1,227 @@
+//! The EigenTrajectory model (reference §3.1): two descriptor groups with their own anchors, any
+//! [`Backbone`] predicting per-anchor corrections, reconstruction into S futures, and the loss.
+//!
+//! This crate is the one seam between ndarray (descriptor, anchors, metrics) and libtorch: a batch
+//! is converted once by [`EigenTrajectory::prepare`] and can then be run every epoch.
+
+use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
+use et_backbone::{Backbone, EtInput};
+use et_descriptor::{EtSpace, NormParams, with_y_mirror};
+use et_loss::{EtLoss, et_loss};
+use ndarray::{Array2, Array4, ArrayView3, Axis};
+use tch::{Kind, Tensor};
+
+/// Errors of the model.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Descriptor fitting or projection failed.
+    #[error(transparent)]
+    Descriptor(#[from] et_descriptor::Error),
+    /// Anchor clustering failed.
+    #[error(transparent)]
+    Anchors(#[from] et_anchors::Error),
+    /// Inputs that do not fit together.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// The descriptor-side state of a model: both groups' bases and anchors. Fitted once before
+/// training; stored in checkpoints.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EtState {
+    /// The two-group descriptor.
+    pub space: EtSpace,
+    /// Anchors of each group.
+    pub anchors: SpaceAnchors,
+}
+
+impl EtState {
+    /// Fits the descriptors and anchors on train + val doubled by the y-mirror (reference §2).
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`.
+    pub fn fit(
+        obs: ArrayView3<f64>,
+        fut: ArrayView3<f64>,
+        k: usize,
+        static_dist: f64,
+        anchor_params: &AnchorParams,
+    ) -> Result<Self> {
+        let (obs, fut) = with_y_mirror(obs, fut);
+        let space = EtSpace::fit(obs.view(), fut.view(), k, static_dist)?;
+        let params = anchor_params.clone().check()?;
+        let anchors = Anchors::fit_space(&space, obs.view(), fut.view(), AnchorSpace::Et, &params)?;
+        Ok(Self { space, anchors })
+    }
+
+    /// Rank k.
+    pub fn k(&self) -> usize {
+        self.space.moving.k()
+    }
+
+    /// Number of anchors (S).
+    pub fn samples(&self) -> usize {
+        self.anchors.moving.centers().ncols()
+    }
+}
+
+/// A batch converted for the model once: its ET input, per-pedestrian bases, anchors and
+/// denormalisation, and (for training or validation) the targets.
+pub struct PreparedBatch {
+    /// What the backbone sees.
+    pub input: EtInput,
+    /// `(N, 2·T_pred, k)`: each pedestrian's group basis.
+    u_pred: Tensor,
+    /// `(N, k, S)`: each pedestrian's group anchors.
+    anchors: Tensor,
+    /// `(N, 2, 2)`: `Rᵀ / s`, so that world = normalised · this + origin.
+    denorm: Tensor,
+    /// `(N, 1, 2)`: last observed positions.
+    origin: Tensor,
+    /// `(k, N)` future coefficients and `(N, T_pred, 2)` futures, when known.
+    targets: Option<(Tensor, Tensor)>,
+}
+
+impl PreparedBatch {
+    /// Pedestrians in the batch.
+    pub fn num_peds(&self) -> i64 {
+        self.origin.size()[0]
+    }
+}
+
+/// What one forward pass returns.
+pub struct Output {
+    /// Refined coefficients, `(k, N, S)`.
+    pub coeffs: Tensor,
+    /// Futures in world coordinates, `(S, N, T_pred, 2)`.
+    pub futures: Tensor,
+}
+
+/// The EigenTrajectory model: descriptor state plus a backbone.
+pub struct EigenTrajectory {
+    /// Descriptors and anchors (frozen).
+    pub state: EtState,
+    /// The learned part.
+    pub backbone: Box<dyn Backbone>,
+}
+
+fn tensor2(a: &Array2<f64>) -> Tensor {
+    let (r, c) = a.dim();
+    Tensor::from_slice(&a.iter().map(|&v| v as f32).collect::<Vec<f32>>()).view([r as i64, c as i64])
+}
+
+impl EigenTrajectory {
+    /// Converts a batch (one or several whole scenes) for the model.
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`; `scene_sizes` sums to N.
+    pub fn prepare(
+        &self,
+        obs: ArrayView3<f64>,
+        fut: Option<ArrayView3<f64>>,
+        scene_sizes: Vec<i64>,
+    ) -> Result<PreparedBatch> {
+        let n = obs.shape()[0];
+        if scene_sizes.iter().sum::<i64>() != n as i64 || fut.is_some_and(|f| f.shape()[0] != n) {
+            return Err(Error::Shape(format!(
+                "{n} observed pedestrians, scenes {scene_sizes:?}, futures {:?}",
+                fut.map(|f| f.shape().to_vec())
+            )));
+        }
+        let (k, samples) = (self.state.k(), self.state.samples());
+        let mask = self.state.space.moving_mask(obs);
+        let mut c_obs = Array2::zeros((k, n));
+        let mut c_fut = Array2::zeros((k, n));
+        let mut params = vec![None; n];
+        for moving in [true, false] {
+            let rows: Vec<usize> = (0..n).filter(|&i| mask[i] == moving).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let descriptor = self.state.space.group_of(moving);
+            let group_obs = obs.select(Axis(0), &rows);
+            let (coeffs, group_params) = descriptor.project_obs(group_obs.view())?;
+            let future =
+                fut.map(|f| descriptor.project_future(f.select(Axis(0), &rows).view(), &group_params)).transpose()?;
+            for (j, &i) in rows.iter().enumerate() {
+                c_obs.column_mut(i).assign(&coeffs.column(j));
+                if let Some(future) = &future {
+                    c_fut.column_mut(i).assign(&future.column(j));
+                }
+                params[i] = Some(group_params[j]);
+            }
+        }
+        let params: Vec<NormParams> = params.into_iter().map(|p| p.expect("every pedestrian is in a group")).collect();
+
+        // Origins minus their mean over the whole batch (the reference centres across scenes).
+        let last = obs.index_axis(Axis(1), obs.shape()[1] - 1);
+        let mean = last.mean_axis(Axis(0)).expect("N ≥ 1");
+        let mut x = Array2::zeros((k + 2, n));
+        x.slice_mut(ndarray::s![..k, ..]).assign(&c_obs);
+        for i in 0..n {
+            x[[k, i]] = last[[i, 0]] - mean[0];
+            x[[k + 1, i]] = last[[i, 1]] - mean[1];
+        }
+        let x = tensor2(&x);
+
+        let per_ped = |f: &dyn Fn(bool) -> Tensor| Tensor::stack(&mask.iter().map(|&m| f(m)).collect::<Vec<_>>(), 0);
+        let u_moving = tensor2(&self.state.space.moving.pred.vectors().to_owned());
+        let u_static = tensor2(&self.state.space.stationary.pred.vectors().to_owned());
+        let a_moving = tensor2(&self.state.anchors.moving.centers().to_owned());
+        let a_static = tensor2(&self.state.anchors.stationary.centers().to_owned());
+        let u_pred = per_ped(&|m| if m { u_moving.shallow_clone() } else { u_static.shallow_clone() });
+        let anchors = per_ped(&|m| if m { a_moving.shallow_clone() } else { a_static.shallow_clone() });
+        debug_assert_eq!(anchors.size(), [n as i64, k as i64, samples as i64]);
+        let denorm: Vec<f32> = params
+            .iter()
+            .flat_map(|p| [p.cos / p.scale, p.sin / p.scale, -p.sin / p.scale, p.cos / p.scale])
+            .map(|v| v as f32)
+            .collect();
+        let origin: Vec<f32> = params.iter().flat_map(|p| p.origin).map(|v| v as f32).collect();
+        let targets = fut.map(|f| {
+            let gt: Vec<f32> = f.iter().map(|&v| v as f32).collect();
+            (tensor2(&c_fut), Tensor::from_slice(&gt).view([n as i64, f.shape()[1] as i64, 2]))
+        });
+        let prepared = self.backbone.prepare(&x);
+        Ok(PreparedBatch {
+            input: EtInput { x, prepared, scene_sizes },
+            u_pred,
+            anchors,
+            denorm: Tensor::from_slice(&denorm).view([n as i64, 2, 2]),
+            origin: Tensor::from_slice(&origin).view([n as i64, 1, 2]),
+            targets,
+        })
+    }
+
+    /// Anchors plus the backbone's corrections, reconstructed into world coordinates.
+    pub fn forward(&self, batch: &PreparedBatch, train: bool) -> Output {
+        let n = batch.num_peds();
+        let correction = self.backbone.forward(&batch.input, train); // (k, N, S)
+        let c_hat = &batch.anchors + correction.permute([1, 0, 2]); // (N, k, S)
+        let s = c_hat.size()[2];
+        let t = batch.u_pred.size()[1] / 2;
+        let normalised = batch.u_pred.bmm(&c_hat).view([n, t, 2, s]).permute([0, 3, 1, 2]).reshape([n, s * t, 2]);
+        let world = (normalised.bmm(&batch.denorm) + &batch.origin).view([n, s, t, 2]).permute([1, 0, 2, 3]);
+        Output { coeffs: c_hat.permute([1, 0, 2]), futures: world }
+    }
+
+    /// The loss of a batch prepared with futures; `None` without them.
+    pub fn loss(&self, batch: &PreparedBatch, output: &Output) -> Option<EtLoss> {
+        let (c_gt, gt) = batch.targets.as_ref()?;
+        Some(et_loss(&output.coeffs, c_gt, &output.futures, gt))
+    }
+}
+
+/// Futures as an ndarray for the metrics.
+///
+/// # Shapes
+/// `(S, N, T, 2)` tensor → same array, float64.
+pub fn to_array4(futures: &Tensor) -> Array4<f64> {
+    let size: Vec<usize> = futures.size().iter().map(|&d| d as usize).collect();
+    let flat: Vec<f32> = Vec::try_from(futures.to_kind(Kind::Float).contiguous().view([-1])).expect("float tensor");
+    Array4::from_shape_vec((size[0], size[1], size[2], size[3]), flat.into_iter().map(f64::from).collect())
+        .expect("size matches")
+}

@@ -1,0 +1,151 @@
+//! Social-STGCNN (Mohamed et al., CVPR 2020): one ST-GCN block and a TXP-CNN, in the two variants
+//! the paper's experiments use.
+
+use tch::nn::{self, Module, ModuleT};
+use tch::{Kind, Tensor};
+
+/// How the graph convolution combines the adjacency matrices.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GraphConv {
+    /// The original repository's current version: time step t uses only `A[t]`.
+    PerStep,
+    /// The CVPR version (kept by the ET bridge): a 1×1 convolution to `C_out · T` channels, viewed
+    /// as T kernels, every output step summing over all T adjacency matrices (ST-GCN einsum).
+    AllKernels,
+}
+
+/// Sizes of a Social-STGCNN.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StgcnnConfig {
+    /// Node feature channels (2 displacements, or 1 ET value).
+    pub in_channels: i64,
+    /// ST-GCN output channels (5 Gaussian parameters, or S = 20 samples).
+    pub out_channels: i64,
+    /// Input steps (8, or k + 2 ET rows).
+    pub seq_len: i64,
+    /// Output steps (12, or k).
+    pub pred_len: i64,
+    /// Graph convolution variant.
+    pub graph: GraphConv,
+}
+
+/// A PReLU with one learnable slope, initialised to 0.25 (PyTorch's default).
+#[derive(Debug)]
+struct PRelu(Tensor);
+
+impl PRelu {
+    fn new(path: nn::Path) -> Self {
+        PRelu(path.var("weight", &[1], nn::Init::Const(0.25)))
+    }
+}
+
+impl Module for PRelu {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        x.prelu(&self.0)
+    }
+}
+
+fn conv(path: nn::Path, c_in: i64, c_out: i64, kernel: [i64; 2], padding: [i64; 2]) -> nn::Conv2D {
+    nn::conv(path, c_in, c_out, kernel, nn::ConvConfigND { padding, ..Default::default() })
+}
+
+/// The network. Parameter paths follow the original module names (`st_gcns.0.gcn.conv`, …).
+#[derive(Debug)]
+pub struct SocialStgcnn {
+    config: StgcnnConfig,
+    gcn: nn::Conv2D,
+    tcn_bn_in: nn::BatchNorm,
+    tcn_prelu: PRelu,
+    tcn_conv: nn::Conv2D,
+    tcn_bn_out: nn::BatchNorm,
+    residual_conv: nn::Conv2D,
+    residual_bn: nn::BatchNorm,
+    block_prelu: PRelu,
+    txp_in: nn::Conv2D,
+    txp_in_prelu: PRelu,
+    txp_residual: Vec<(nn::Conv2D, PRelu)>,
+    txp_out: nn::Conv2D,
+}
+
+/// TXP-CNN residual layers that run (the original builds `n_txpcnn − 1 = 4` but its loop stops
+/// one short, so the fourth never receives a gradient; we do not build it).
+const TXP_RESIDUAL_LAYERS: usize = 3;
+
+impl SocialStgcnn {
+    /// Builds the network under `path` with PyTorch's default initialisation.
+    pub fn new(path: &nn::Path, config: StgcnnConfig) -> Self {
+        let StgcnnConfig { in_channels, out_channels, seq_len, pred_len, graph } = config;
+        let block = path / "st_gcns" / "0";
+        let gcn_channels = match graph {
+            GraphConv::PerStep => out_channels,
+            GraphConv::AllKernels => out_channels * seq_len,
+        };
+        let tcn = &block / "tcn";
+        let residual = &block / "residual";
+        let bn = |p: nn::Path| nn::batch_norm2d(p, out_channels, Default::default());
+        Self {
+            config,
+            gcn: conv(&block / "gcn" / "conv", in_channels, gcn_channels, [1, 1], [0, 0]),
+            tcn_bn_in: bn(&tcn / "0"),
+            tcn_prelu: PRelu::new(&tcn / "1"),
+            tcn_conv: conv(&tcn / "2", out_channels, out_channels, [3, 1], [1, 0]),
+            tcn_bn_out: bn(&tcn / "3"),
+            residual_conv: conv(&residual / "0", in_channels, out_channels, [1, 1], [0, 0]),
+            residual_bn: bn(&residual / "1"),
+            block_prelu: PRelu::new(&block / "prelu"),
+            txp_in: conv(path / "tpcnns" / "0", seq_len, pred_len, [3, 3], [1, 1]),
+            txp_in_prelu: PRelu::new(path / "prelus" / "0"),
+            txp_residual: (1..=TXP_RESIDUAL_LAYERS)
+                .map(|i| {
+                    let i = i.to_string();
+                    (conv(path / "tpcnns" / &i, pred_len, pred_len, [3, 3], [1, 1]), PRelu::new(path / "prelus" / &i))
+                })
+                .collect(),
+            txp_out: conv(path / "tpcnn_ouput", pred_len, pred_len, [3, 3], [1, 1]),
+        }
+    }
+
+    /// # Shapes
+    /// `v`: `(1, C_in, T, N)`, `a`: `(T, N, N)` → `(1, C_out, T_pred, N)`.
+    pub fn forward(&self, v: &Tensor, a: &Tensor, train: bool) -> Tensor {
+        let StgcnnConfig { out_channels, seq_len, pred_len, graph, .. } = self.config;
+        let n = v.size()[3];
+        let g = self.gcn.forward(v);
+        let g = match graph {
+            GraphConv::PerStep => Tensor::einsum("nctv,tvw->nctw", &[&g, a], None::<i64>),
+            GraphConv::AllKernels => {
+                let g = g.view([1, seq_len, out_channels, seq_len, n]);
+                Tensor::einsum("nkctv,kvw->nctw", &[&g, a], None::<i64>)
+            }
+        };
+        let t = self.tcn_bn_in.forward_t(&g, train);
+        let t = self.tcn_conv.forward(&self.tcn_prelu.forward(&t));
+        let t = self.tcn_bn_out.forward_t(&t, train);
+        let r = self.residual_bn.forward_t(&self.residual_conv.forward(v), train);
+        let x = self.block_prelu.forward(&(t + r));
+        // The original *views* (1, C, T, N) memory as (1, T, C, N): not a transpose.
+        let x = x.view([1, seq_len, out_channels, n]);
+        let mut x = self.txp_in_prelu.forward(&self.txp_in.forward(&x));
+        for (layer, prelu) in &self.txp_residual {
+            x = prelu.forward(&layer.forward(&x)) + x;
+        }
+        self.txp_out.forward(&x).view([1, out_channels, pred_len, n])
+    }
+}
+
+/// The graph of each time step: `a_ij = 1 / ‖f_i − f_j‖` (0 where the features coincide, including
+/// the diagonal), plus the identity, then the normalised Laplacian `I − D^{-1/2} Â D^{-1/2}` with
+/// D the row sums of Â (networkx's `normalized_laplacian_matrix`, as the original).
+///
+/// # Shapes
+/// `features`: `(T, N, D)` → `(T, N, N)`.
+pub fn normalized_laplacian(features: &Tensor) -> Tensor {
+    let (t, n) = (features.size()[0], features.size()[1]);
+    let dist = (features.unsqueeze(2) - features.unsqueeze(1)).norm_scalaropt_dim(2, [3], false);
+    let zero = dist.eq(0.0);
+    let inverse = dist.zeros_like().where_self(&zero, &dist.reciprocal());
+    let eye = Tensor::eye(n, (Kind::Float, features.device())).expand([t, n, n], false);
+    let a_hat = inverse + &eye;
+    let d = a_hat.sum_dim_intlist(&[2i64][..], false, Kind::Float).pow_tensor_scalar(-0.5);
+    eye - d.unsqueeze(2) * a_hat * d.unsqueeze(1)
+}

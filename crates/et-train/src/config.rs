@@ -1,0 +1,170 @@
+//! The training configuration: the official JSON keys, checked.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Which space the backbone works in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Space {
+    /// EigenTrajectory: ET coefficients and anchors.
+    Et,
+    /// The backbone's original coordinate-space model.
+    Euclidean,
+}
+
+/// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
+/// `space` and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// eth, hotel, univ, zara1, zara2, sdd, gcs.
+    pub dataset: String,
+    /// Ignored: the data comes from `data_dir` (kept so official configs load).
+    pub dataset_dir: Option<String>,
+    /// Ignored (kept so official configs load).
+    pub checkpoint_dir: Option<String>,
+    /// Observed steps.
+    pub obs_len: usize,
+    /// Predicted steps.
+    pub pred_len: usize,
+    /// Unused by the reference (it never subsamples frames).
+    pub obs_step: usize,
+    /// Unused by the reference.
+    pub pred_step: usize,
+    /// Unused by the reference (the window stride is always 1).
+    pub skip: usize,
+    /// Coordinate dimension (2).
+    pub traj_dim: usize,
+    /// ET rank.
+    pub k: usize,
+    /// Moving/static threshold per step; `None` takes the dataset's.
+    pub static_dist: Option<f64>,
+    /// Unused by the reference.
+    pub obs_svd: bool,
+    /// Unused by the reference.
+    pub pred_svd: bool,
+    /// Number of samples / anchors (S).
+    pub num_samples: usize,
+    /// Backbone name (`stgcnn`).
+    pub baseline: String,
+    /// Scenes per optimizer step (sequenced regime) or pedestrians per batch (collated).
+    pub batch_size: usize,
+    /// Epochs.
+    pub num_epochs: usize,
+    /// Learning rate.
+    pub lr: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Global gradient-norm clip.
+    pub clip_grad: Option<f64>,
+    /// Use the step schedule.
+    pub lr_schd: bool,
+    /// Epochs per schedule step.
+    pub lr_schd_step: usize,
+    /// Schedule factor.
+    pub lr_schd_gamma: f64,
+    /// Seed of weight initialisation, anchors and sampling.
+    pub seed: u64,
+    /// ET or Euclidean.
+    pub space: Space,
+    /// The data folder (default: the workspace's `data/`).
+    pub data_dir: Option<String>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            dataset: "eth".into(),
+            dataset_dir: None,
+            checkpoint_dir: None,
+            obs_len: 8,
+            pred_len: 12,
+            obs_step: 10,
+            pred_step: 10,
+            skip: 1,
+            traj_dim: 2,
+            k: 6,
+            static_dist: None,
+            obs_svd: true,
+            pred_svd: true,
+            num_samples: 20,
+            baseline: "stgcnn".into(),
+            batch_size: 128,
+            num_epochs: 256,
+            lr: 1e-3,
+            weight_decay: 1e-4,
+            clip_grad: Some(10.0),
+            lr_schd: true,
+            lr_schd_step: 64,
+            lr_schd_gamma: 0.5,
+            seed: 0,
+            space: Space::Et,
+            data_dir: None,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The Euclidean Social-STGCNN recipe (euclidean-baselines.md §1.3): SGD 0.01, StepLR(150, 0.2),
+    /// 250 epochs, no clipping, no weight decay.
+    pub fn euclidean_stgcnn(dataset: &str) -> Self {
+        Self {
+            dataset: dataset.into(),
+            space: Space::Euclidean,
+            num_epochs: 250,
+            lr: 0.01,
+            weight_decay: 0.0,
+            clip_grad: None,
+            lr_schd_step: 150,
+            lr_schd_gamma: 0.2,
+            ..Self::default()
+        }
+    }
+
+    /// Parses a JSON config; unknown keys and wrong types are errors naming the file.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self> {
+        let config: Self = serde_json::from_str(text).map_err(|e| Error::Config(format!("{origin}: {e}")))?;
+        config.validated()
+    }
+
+    /// Checks ranges and combinations.
+    pub fn validated(self) -> Result<Self> {
+        let bad = |msg: String| Err(Error::Config(msg));
+        if self.dataset.parse::<et_data::Dataset>().is_err() {
+            return bad(format!("dataset {:?} is not one of eth, hotel, univ, zara1, zara2, sdd, gcs", self.dataset));
+        }
+        if self.baseline != "stgcnn" {
+            return bad(format!("baseline {:?} is not implemented yet; available: stgcnn", self.baseline));
+        }
+        if self.obs_len < 3 || self.pred_len < 2 || self.traj_dim != 2 {
+            return bad("obs_len ≥ 3, pred_len ≥ 2 and traj_dim = 2 are required".into());
+        }
+        if self.k == 0 || self.k > 2 * self.obs_len.min(self.pred_len) {
+            return bad(format!("k = {} must be in 1..={}", self.k, 2 * self.obs_len.min(self.pred_len)));
+        }
+        if self.num_samples == 0 || self.batch_size == 0 || self.num_epochs == 0 || self.lr_schd_step == 0 {
+            return bad("num_samples, batch_size, num_epochs and lr_schd_step must be positive".into());
+        }
+        if !(self.lr > 0.0 && self.weight_decay >= 0.0 && self.clip_grad.is_none_or(|c| c > 0.0)) {
+            return bad("lr must be positive, weight_decay non-negative, clip_grad positive".into());
+        }
+        Ok(self)
+    }
+
+    /// The dataset.
+    pub fn dataset(&self) -> et_data::Dataset {
+        self.dataset.parse().expect("validated")
+    }
+
+    /// `static_dist`, or the dataset's official value.
+    pub fn static_dist(&self) -> f64 {
+        self.static_dist.unwrap_or_else(|| self.dataset().static_dist())
+    }
+
+    /// Learning rate of an epoch under the step schedule.
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        if self.lr_schd { self.lr * self.lr_schd_gamma.powi((epoch / self.lr_schd_step) as i32) } else { self.lr }
+    }
+}

@@ -1,0 +1,46 @@
+//! Errors of training and evaluation.
+
+use std::path::PathBuf;
+
+/// What can go wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A bad configuration.
+    #[error("config: {0}")]
+    Config(String),
+    /// Loading data failed.
+    #[error(transparent)]
+    Data(#[from] et_data::Error),
+    /// The model failed.
+    #[error(transparent)]
+    Model(#[from] et_model::Error),
+    /// The metrics failed.
+    #[error(transparent)]
+    Metrics(#[from] et_metrics::Error),
+    /// libtorch failed.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// A checkpoint file is missing or unreadable.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// File system error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io { path: path.to_path_buf(), source }
+}

@@ -1,0 +1,101 @@
+//! AdamW with inspectable state (PyTorch's update, so a checkpoint can hold the moments and a
+//! resumed run continues exactly), and global-norm gradient clipping.
+
+use tch::{Kind, Tensor};
+
+/// PyTorch's `AdamW` (β = (0.9, 0.999), ε = 1e-8, decoupled weight decay).
+pub struct AdamW {
+    params: Vec<(String, Tensor)>,
+    exp_avg: Vec<Tensor>,
+    exp_avg_sq: Vec<Tensor>,
+    /// Optimizer steps taken.
+    pub step: i64,
+    weight_decay: f64,
+}
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const EPS: f64 = 1e-8;
+
+impl AdamW {
+    /// Over the trainable variables, in name order.
+    pub fn new(mut params: Vec<(String, Tensor)>, weight_decay: f64) -> Self {
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        let exp_avg = params.iter().map(|(_, p)| p.zeros_like()).collect();
+        let exp_avg_sq = params.iter().map(|(_, p)| p.zeros_like()).collect();
+        Self { params, exp_avg, exp_avg_sq, step: 0, weight_decay }
+    }
+
+    /// Zeroes every gradient.
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+    }
+
+    /// Scales the gradients so that their global L2 norm is at most `max_norm`, like
+    /// `torch.nn.utils.clip_grad_norm_`; returns the norm before clipping.
+    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).filter(Tensor::defined).collect();
+        let total = grads.iter().map(|g| g.square().sum(Kind::Double).double_value(&[])).sum::<f64>().sqrt();
+        let coef = max_norm / (total + 1e-6);
+        if coef < 1.0 {
+            for mut g in grads {
+                let _ = g.g_mul_scalar_(coef);
+            }
+        }
+        total
+    }
+
+    /// One update with learning rate `lr`. Parameters without a gradient are skipped, as PyTorch does.
+    pub fn step(&mut self, lr: f64) {
+        self.step += 1;
+        let bias1 = 1.0 - BETA1.powi(self.step as i32);
+        let bias2_sqrt = (1.0 - BETA2.powi(self.step as i32)).sqrt();
+        tch::no_grad(|| {
+            for (((_, p), m), v) in self.params.iter_mut().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let _ = p.g_mul_scalar_(1.0 - lr * self.weight_decay);
+                let _ = m.g_mul_scalar_(BETA1).g_add_(&(&g * (1.0 - BETA1)));
+                let _ = v.g_mul_scalar_(BETA2).g_add_(&(g.square() * (1.0 - BETA2)));
+                let denom = v.sqrt() / bias2_sqrt + EPS;
+                let _ = p.g_sub_(&(&*m / denom * (lr / bias1)));
+            }
+        });
+    }
+
+    /// The moments, named `exp_avg.<param>` / `exp_avg_sq.<param>`, plus the step count.
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        let mut out = vec![("step".to_string(), Tensor::from_slice(&[self.step]))];
+        for (((name, _), m), v) in self.params.iter().zip(&self.exp_avg).zip(&self.exp_avg_sq) {
+            out.push((format!("exp_avg.{name}"), m.shallow_clone()));
+            out.push((format!("exp_avg_sq.{name}"), v.shallow_clone()));
+        }
+        out
+    }
+
+    /// Restores [`state`](Self::state); returns the names that were missing.
+    pub fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String> {
+        let find = |key: &str| state.iter().find(|(n, _)| n == key).map(|(_, t)| t);
+        let mut missing = Vec::new();
+        match find("step") {
+            Some(t) => self.step = t.int64_value(&[0]),
+            None => missing.push("step".into()),
+        }
+        for (((name, _), m), v) in self.params.iter().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
+            for (prefix, target) in [("exp_avg", &mut *m), ("exp_avg_sq", &mut *v)] {
+                match find(&format!("{prefix}.{name}")) {
+                    Some(t) => tch::no_grad(|| target.copy_(t)),
+                    None => missing.push(format!("{prefix}.{name}")),
+                }
+            }
+        }
+        missing
+    }
+}

@@ -1,0 +1,69 @@
+//! CI smoke regression of the training engine: ET-STGCNN for 2 epochs on a small fixed subset.
+
+use std::path::Path;
+
+use et_data::Split;
+use et_train::{RunOptions, TrainConfig, load_split, load_trained, train};
+use serde_json::Value;
+
+const SCENES: usize = 60;
+
+fn config() -> TrainConfig {
+    TrainConfig { dataset: "zara1".into(), num_epochs: 2, seed: 7, batch_size: 16, ..TrainConfig::default() }
+}
+
+fn options(stop_after: Option<usize>) -> RunOptions {
+    RunOptions { scene_limit: Some(SCENES), stop_after, progress: false }
+}
+
+/// Mean final displacement error of constant-velocity extrapolation on the same validation scenes.
+fn constant_velocity_fde(config: &TrainConfig) -> f64 {
+    let val = load_split(config, Split::Val, Some(SCENES)).expect("val loads");
+    let (obs, fut) = et_data::stack_splits(&[&val]);
+    let (n, t_obs, _) = obs.dim();
+    let t_pred = fut.shape()[1] as f64;
+    (0..n)
+        .map(|p| {
+            let v = [obs[[p, t_obs - 1, 0]] - obs[[p, t_obs - 2, 0]], obs[[p, t_obs - 1, 1]] - obs[[p, t_obs - 2, 1]]];
+            let end = [obs[[p, t_obs - 1, 0]] + t_pred * v[0], obs[[p, t_obs - 1, 1]] + t_pred * v[1]];
+            (end[0] - fut[[p, fut.shape()[1] - 1, 0]]).hypot(end[1] - fut[[p, fut.shape()[1] - 1, 1]])
+        })
+        .sum::<f64>()
+        / n as f64
+}
+
+fn history(dir: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state written");
+    let state: Value = serde_json::from_str(&text).expect("json");
+    state["history"].as_array().expect("history").iter().map(|h| h["val_fde"].clone()).collect()
+}
+
+#[test]
+fn two_epochs_beat_constant_velocity_deterministically_and_resume_exactly() {
+    let config = config();
+    let root = tempfile::tempdir().expect("tempdir");
+    let (a, b, c) = (root.path().join("a"), root.path().join("b"), root.path().join("c"));
+
+    let first = train(&config, &a, &options(None)).expect("trains");
+    assert!(first.finished && first.epochs == 2);
+    let cv = constant_velocity_fde(&config);
+    assert!(first.best_val_fde < cv, "val min-FDE {} is not below constant velocity {cv}", first.best_val_fde);
+
+    // Same seed, same numbers.
+    let second = train(&config, &b, &options(None)).expect("trains");
+    assert_eq!((second.best_val_fde, second.best_epoch), (first.best_val_fde, first.best_epoch));
+    assert_eq!(history(&a), history(&b));
+
+    // Stopped after one epoch (as a kill would leave it), then resumed: the same run.
+    let part = train(&config, &c, &options(Some(1))).expect("first epoch");
+    assert!(!part.finished && part.epochs == 1);
+    let resumed = train(&config, &c, &options(None)).expect("resumes");
+    assert_eq!(resumed.epochs, 2);
+    assert_eq!(history(&a), history(&c));
+    assert_eq!(resumed.best_val_fde, first.best_val_fde);
+
+    // The best checkpoint loads and tests.
+    let trained = load_trained(&a.join("best")).expect("loads");
+    let metrics = trained.test(Some(5)).expect("tests").mean();
+    assert!(metrics.ade.is_finite() && metrics.fde >= metrics.ade * 0.5);
+}

@@ -1,0 +1,230 @@
+//! Table 2: each backbone in Euclidean and in ET space on ETH/UCY. Every (backbone, space,
+//! dataset, seed) is a cell under `results/cells/`, trained resumably; finished cells are skipped.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail};
+use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
+use serde_json::{Value, json};
+
+use crate::provenance::{provenance, write_atomic};
+
+/// Options of `cargo xtask reproduce table2`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Backbone.
+    #[arg(long, default_value = "stgcnn")]
+    backbone: String,
+    /// Scenes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "eth,hotel,univ,zara1,zara2")]
+    datasets: Vec<String>,
+    /// et, euclidean or both.
+    #[arg(long, default_value = "both")]
+    space: String,
+    /// Epochs per cell (default: the recipe's, 256 in ET space and 250 for Euclidean STGCNN).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seeds, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    seeds: Vec<u64>,
+    /// Cells trained at once (each on one thread).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Only print the table from the finished cells.
+    #[arg(long)]
+    report_only: bool,
+    /// Where cells and the table go.
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+}
+
+/// Paper Table 2, STGCNN: (dataset, Euclidean [ADE, FDE, TCC, COL], ET [ADE, FDE, TCC, COL]).
+const PAPER_STGCNN: [(&str, [f64; 4], [f64; 4]); 5] = [
+    ("eth", [0.650, 1.097, 0.510, 1.804], [0.365, 0.582, 0.471, 1.050]),
+    ("hotel", [0.496, 0.858, 0.270, 3.936], [0.147, 0.220, 0.272, 1.700]),
+    ("univ", [0.441, 0.798, 0.637, 9.691], [0.246, 0.427, 0.751, 8.548]),
+    ("zara1", [0.341, 0.532, 0.710, 2.528], [0.217, 0.393, 0.808, 1.396]),
+    ("zara2", [0.305, 0.482, 0.394, 7.150], [0.168, 0.290, 0.645, 6.212]),
+];
+
+#[derive(Clone)]
+struct Cell {
+    backbone: String,
+    space: Space,
+    dataset: String,
+    seed: u64,
+}
+
+impl Cell {
+    fn name(&self) -> String {
+        let space = match self.space {
+            Space::Et => "et",
+            Space::Euclidean => "euclidean",
+        };
+        format!("{}-{space}-{}-s{}", self.backbone, self.dataset, self.seed)
+    }
+
+    fn config(&self, epochs: Option<usize>) -> TrainConfig {
+        let mut config = match self.space {
+            Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
+            Space::Euclidean => TrainConfig::euclidean_stgcnn(&self.dataset),
+        };
+        config.baseline = self.backbone.clone();
+        config.seed = self.seed;
+        if let Some(epochs) = epochs {
+            config.num_epochs = epochs;
+        }
+        config
+    }
+}
+
+/// Runs every missing cell, then prints and writes the table.
+pub fn run(args: &Args) -> Result<()> {
+    let spaces = match args.space.as_str() {
+        "et" => vec![Space::Et],
+        "euclidean" => vec![Space::Euclidean],
+        "both" => vec![Space::Euclidean, Space::Et],
+        other => bail!("--space {other:?}: expected et, euclidean or both"),
+    };
+    let mut cells = Vec::new();
+    for dataset in &args.datasets {
+        for &space in &spaces {
+            for &seed in &args.seeds {
+                cells.push(Cell { backbone: args.backbone.clone(), space, dataset: dataset.clone(), seed });
+            }
+        }
+    }
+    let cells_dir = args.out_dir.join("cells");
+    if !args.report_only {
+        let queue = Mutex::new(cells.clone().into_iter());
+        let failures = Mutex::new(Vec::new());
+        std::thread::scope(|scope| {
+            for _ in 0..args.jobs.max(1) {
+                scope.spawn(|| {
+                    while let Some(cell) = queue.lock().expect("queue").next() {
+                        if let Err(e) = run_cell(&cell, &cells_dir, args.epochs) {
+                            eprintln!("{}: {e:#}", cell.name());
+                            failures.lock().expect("failures").push(cell.name());
+                        }
+                    }
+                });
+            }
+        });
+        let failures = failures.into_inner().expect("failures");
+        if !failures.is_empty() {
+            eprintln!("cells that failed: {failures:?}");
+        }
+    }
+    report(&cells, &cells_dir, &args.out_dir)
+}
+
+fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>) -> Result<()> {
+    let dir = cells_dir.join(cell.name());
+    let result = dir.join("cell.json");
+    let config = cell.config(epochs);
+    if let Ok(text) = std::fs::read_to_string(&result) {
+        let done: Value = serde_json::from_str(&text).with_context(|| format!("{}", result.display()))?;
+        if done["epochs"].as_u64() == Some(config.num_epochs as u64) {
+            eprintln!("{}: finished earlier, skipped", cell.name());
+            return Ok(());
+        }
+    }
+    if cell.space == Space::Euclidean {
+        bail!("the Euclidean STGCNN trainer is not implemented yet");
+    }
+    eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
+    let summary = train(&config, &dir.join("run"), &RunOptions { progress: false, ..RunOptions::default() })?;
+    let trained = load_trained(&dir.join("run/best"))?;
+    let metrics = trained.test(None)?.mean();
+    let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
+    let history = record["history"].as_array().cloned().unwrap_or_default();
+    let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
+    let wall_s = seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0);
+    let value = json!({
+        "backbone": cell.backbone, "space": if cell.space == Space::Et { "et" } else { "euclidean" },
+        "dataset": cell.dataset, "seed": cell.seed, "epochs": summary.epochs,
+        "best_epoch": summary.best_epoch, "best_val_fde": summary.best_val_fde,
+        "ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
+        "jade": metrics.jade, "jfde": metrics.jfde,
+        "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
+        "wall_s": wall_s,
+        "config": serde_json::to_value(&config)?,
+        "provenance": provenance(wall_s, json!({})),
+    });
+    let commit = value["provenance"]["commit"].clone();
+    let mut value = value;
+    value["commit"] = commit;
+    write_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    eprintln!(
+        "{}: ADE {:.3} FDE {:.3} TCC {:.3} COL {:.3}",
+        cell.name(),
+        metrics.ade,
+        metrics.fde,
+        metrics.tcc,
+        metrics.col
+    );
+    Ok(())
+}
+
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
+    let mut finished = Vec::new();
+    for cell in cells {
+        if let Ok(text) = std::fs::read_to_string(cells_dir.join(cell.name()).join("cell.json")) {
+            finished.push(serde_json::from_str::<Value>(&text)?);
+        }
+    }
+    // (dataset, space) → metric → values over seeds.
+    let mut groups: BTreeMap<(String, String), Vec<&Value>> = BTreeMap::new();
+    for c in &finished {
+        let key = (c["dataset"].as_str().unwrap_or("").to_string(), c["space"].as_str().unwrap_or("").to_string());
+        groups.entry(key).or_default().push(c);
+    }
+    let metric = |ds: &str, space: &str, m: &str| -> Option<(f64, f64, usize)> {
+        let cs = groups.get(&(ds.to_string(), space.to_string()))?;
+        let values: Vec<f64> = cs.iter().filter_map(|c| c[m].as_f64()).collect();
+        let (mean, std) = mean_std(&values);
+        Some((mean, std, values.len()))
+    };
+    let mut md = String::from(
+        "# Table 2 (STGCNN): ours beside the paper's\n\nEach cell: ours (± std over seeds when several) / paper. Gain = FDE improvement of ET over Euclidean.\n\n\
+         | scene | space | ADE | FDE | TCC | COL | Gain |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (ds, eucl, et) in PAPER_STGCNN {
+        for (space, paper) in [("euclidean", eucl), ("et", et)] {
+            let mut line = format!("| {} | {space} |", ds.to_uppercase());
+            for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
+                line += &match metric(ds, space, m) {
+                    Some((mean, std, n)) if n > 1 => format!(" {mean:.3} ± {std:.3} / {:.3} |", paper[i]),
+                    Some((mean, _, _)) => format!(" {mean:.3} / {:.3} |", paper[i]),
+                    None => format!(" — / {:.3} |", paper[i]),
+                };
+            }
+            let gain = |f_e: f64, f_et: f64| 100.0 * (f_e - f_et) / f_e;
+            line += &if space == "et" {
+                let paper_gain = gain(eucl[1], et[1]);
+                match (metric(ds, "euclidean", "fde"), metric(ds, "et", "fde")) {
+                    (Some(e), Some(t)) => format!(" {:.1}% / {paper_gain:.1}% |", gain(e.0, t.0)),
+                    _ => format!(" — / {paper_gain:.1}% |"),
+                }
+            } else {
+                " |".to_string()
+            };
+            md += &line;
+            md += "\n";
+        }
+    }
+    md += &format!("\n{} of {} cells finished.\n", finished.len(), cells.len());
+    println!("{md}");
+    let value = json!({"cells": finished, "provenance": provenance(0.0, json!({}))});
+    write_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    write_atomic(&out_dir.join("table2.md"), md.as_bytes())
+}
