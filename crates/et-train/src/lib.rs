@@ -11,4 +11,7 @@ pub use checkpoint::{et_state_from_json, et_state_json};
 pub use config::{Space, TrainConfig};
 pub use error::{Error, Result};
 pub use optim::AdamW;
-pub use trainer::{RunOptions, TrainSummary, Trained, load_split, load_trained, metrics_json, train, train_epoch};
+pub use trainer::{
+    RunOptions, TrainSummary, Trained, build_model, load_split, load_trained, metrics_json, prepare_scenes, train,
+    train_epoch,
+};

@@ -56,12 +56,14 @@ pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> R
     Ok(data)
 }
 
-fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> EigenTrajectory {
+/// The model a config describes, with its weights in `vars`.
+pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> EigenTrajectory {
     let backbone = EtStgcnn::new(&vars.root(), config.k as i64, config.num_samples as i64);
     EigenTrajectory { state, backbone: Box::new(backbone) }
 }
 
-fn prepare_all(model: &EigenTrajectory, scenes: &[Scene], with_future: bool) -> Result<Vec<PreparedBatch>> {
+/// One prepared batch per scene (the sequenced regime).
+pub fn prepare_scenes(model: &EigenTrajectory, scenes: &[Scene], with_future: bool) -> Result<Vec<PreparedBatch>> {
     scenes
         .iter()
         .map(|s| Ok(model.prepare(s.obs.view(), with_future.then(|| s.fut.view()), vec![s.num_peds() as i64])?))
@@ -123,8 +125,8 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             });
         }
     }
-    let train_batches = prepare_all(&model, &train_data.scenes, true)?;
-    let val_batches = prepare_all(&model, &val_data.scenes, true)?;
+    let train_batches = prepare_scenes(&model, &train_data.scenes, true)?;
+    let val_batches = prepare_scenes(&model, &val_data.scenes, true)?;
 
     let start_epoch = record["epochs_done"].as_u64().unwrap_or(0) as usize;
     let mut best = record["best_val_fde"].as_f64().unwrap_or(f64::INFINITY);
