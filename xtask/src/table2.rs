@@ -131,9 +131,6 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>) -> Result<()> 
             return Ok(());
         }
     }
-    if cell.space == Space::Euclidean {
-        bail!("the Euclidean STGCNN trainer is not implemented yet");
-    }
     eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
     let summary = train(&config, &dir.join("run"), &RunOptions { progress: false, ..RunOptions::default() })?;
     let trained = load_trained(&dir.join("run/best"))?;
@@ -145,7 +142,7 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>) -> Result<()> 
     let value = json!({
         "backbone": cell.backbone, "space": if cell.space == Space::Et { "et" } else { "euclidean" },
         "dataset": cell.dataset, "seed": cell.seed, "epochs": summary.epochs,
-        "best_epoch": summary.best_epoch, "best_val_fde": summary.best_val_fde,
+        "best_epoch": summary.best_epoch, "best_val": summary.best_val,
         "ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
         "jade": metrics.jade, "jfde": metrics.jfde,
         "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,

@@ -61,7 +61,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         "epochs {}{}  best val min-FDE {:.4} (epoch {})  {:.2} s per training epoch",
         summary.epochs,
         if summary.finished { " (finished)" } else { " (resumable)" },
-        summary.best_val_fde,
+        summary.best_val,
         summary.best_epoch,
         summary.train_seconds_per_epoch
     );

@@ -10,7 +10,7 @@ mod trainer;
 pub use checkpoint::{et_state_from_json, et_state_json};
 pub use config::{Space, TrainConfig};
 pub use error::{Error, Result};
-pub use optim::AdamW;
+pub use optim::{AdamW, Optimizer, Sgd};
 pub use trainer::{
     RunOptions, TrainSummary, Trained, build_model, load_split, load_trained, metrics_json, prepare_scenes, train,
     train_epoch,

@@ -1,7 +1,80 @@
-//! AdamW with inspectable state (PyTorch's update, so a checkpoint can hold the moments and a
-//! resumed run continues exactly), and global-norm gradient clipping.
+//! Optimizers with inspectable state (PyTorch's updates, so a checkpoint can hold the moments and
+//! a resumed run continues exactly), and global-norm gradient clipping.
 
 use tch::{Kind, Tensor};
+
+/// What the trainer needs of an optimizer.
+pub trait Optimizer {
+    /// Zeroes every gradient.
+    fn zero_grad(&mut self);
+    /// One update with learning rate `lr`.
+    fn step(&mut self, lr: f64);
+    /// Rescales gradients to a global L2 norm of at most `max_norm`; returns the norm before.
+    fn clip_grad_norm(&mut self, max_norm: f64) -> f64;
+    /// State to checkpoint.
+    fn state(&self) -> Vec<(String, Tensor)>;
+    /// Restores [`state`](Self::state); returns the names that were missing.
+    fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String>;
+}
+
+fn zero_grads(params: &mut [(String, Tensor)]) {
+    for (_, p) in params {
+        let mut g = p.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
+/// Like `torch.nn.utils.clip_grad_norm_`.
+fn clip_grads(params: &[(String, Tensor)], max_norm: f64) -> f64 {
+    let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).filter(Tensor::defined).collect();
+    let total = grads.iter().map(|g| g.square().sum(Kind::Double).double_value(&[])).sum::<f64>().sqrt();
+    let coef = max_norm / (total + 1e-6);
+    if coef < 1.0 {
+        for mut g in grads {
+            let _ = g.g_mul_scalar_(coef);
+        }
+    }
+    total
+}
+
+/// Plain SGD (no momentum, no weight decay): the Euclidean Social-STGCNN recipe.
+pub struct Sgd {
+    params: Vec<(String, Tensor)>,
+}
+
+impl Sgd {
+    /// Over the trainable variables.
+    pub fn new(params: Vec<(String, Tensor)>) -> Self {
+        Self { params }
+    }
+}
+
+impl Optimizer for Sgd {
+    fn zero_grad(&mut self) {
+        zero_grads(&mut self.params);
+    }
+    fn step(&mut self, lr: f64) {
+        tch::no_grad(|| {
+            for (_, p) in &mut self.params {
+                let g = p.grad();
+                if g.defined() {
+                    let _ = p.g_sub_(&(g * lr));
+                }
+            }
+        });
+    }
+    fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        clip_grads(&self.params, max_norm)
+    }
+    fn state(&self) -> Vec<(String, Tensor)> {
+        vec![("stateless".to_string(), Tensor::from_slice(&[0i64]))]
+    }
+    fn load_state(&mut self, _: &[(String, Tensor)]) -> Vec<String> {
+        Vec::new()
+    }
+}
 
 /// PyTorch's `AdamW` (β = (0.9, 0.999), ε = 1e-8, decoupled weight decay).
 pub struct AdamW {
@@ -25,33 +98,19 @@ impl AdamW {
         let exp_avg_sq = params.iter().map(|(_, p)| p.zeros_like()).collect();
         Self { params, exp_avg, exp_avg_sq, step: 0, weight_decay }
     }
+}
 
-    /// Zeroes every gradient.
-    pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            let mut g = p.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
-        }
+impl Optimizer for AdamW {
+    fn zero_grad(&mut self) {
+        zero_grads(&mut self.params);
     }
 
-    /// Scales the gradients so that their global L2 norm is at most `max_norm`, like
-    /// `torch.nn.utils.clip_grad_norm_`; returns the norm before clipping.
-    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
-        let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).filter(Tensor::defined).collect();
-        let total = grads.iter().map(|g| g.square().sum(Kind::Double).double_value(&[])).sum::<f64>().sqrt();
-        let coef = max_norm / (total + 1e-6);
-        if coef < 1.0 {
-            for mut g in grads {
-                let _ = g.g_mul_scalar_(coef);
-            }
-        }
-        total
+    fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        clip_grads(&self.params, max_norm)
     }
 
-    /// One update with learning rate `lr`. Parameters without a gradient are skipped, as PyTorch does.
-    pub fn step(&mut self, lr: f64) {
+    /// Parameters without a gradient are skipped, as PyTorch does.
+    fn step(&mut self, lr: f64) {
         self.step += 1;
         let bias1 = 1.0 - BETA1.powi(self.step as i32);
         let bias2_sqrt = (1.0 - BETA2.powi(self.step as i32)).sqrt();
@@ -71,7 +130,7 @@ impl AdamW {
     }
 
     /// The moments, named `exp_avg.<param>` / `exp_avg_sq.<param>`, plus the step count.
-    pub fn state(&self) -> Vec<(String, Tensor)> {
+    fn state(&self) -> Vec<(String, Tensor)> {
         let mut out = vec![("step".to_string(), Tensor::from_slice(&[self.step]))];
         for (((name, _), m), v) in self.params.iter().zip(&self.exp_avg).zip(&self.exp_avg_sq) {
             out.push((format!("exp_avg.{name}"), m.shallow_clone()));
@@ -80,8 +139,7 @@ impl AdamW {
         out
     }
 
-    /// Restores [`state`](Self::state); returns the names that were missing.
-    pub fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String> {
+    fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String> {
         let find = |key: &str| state.iter().find(|(n, _)| n == key).map(|(_, t)| t);
         let mut missing = Vec::new();
         match find("step") {

@@ -8,16 +8,25 @@ use et_anchors::AnchorParams;
 use et_data::{Scene, SequenceConfig, Split, SplitData};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
-use et_stgcnn::EtStgcnn;
+use et_stgcnn::{EtStgcnn, EuclideanStgcnn};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use tch::nn::VarStore;
-use tch::{Device, Kind};
+use tch::{Device, Kind, Tensor};
 
 use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
 use crate::config::{Space, TrainConfig};
 use crate::error::{Error, Result};
-use crate::optim::AdamW;
+use crate::optim::{AdamW, Optimizer, Sgd};
+
+/// Runs `f` right after seeding libtorch's global generator, holding a process-wide lock, so that
+/// runs on several threads of one process (e.g. `--jobs`) draw the same numbers as alone.
+fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
+    static GLOBAL_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = GLOBAL_RNG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    tch::manual_seed(seed);
+    f()
+}
 
 /// Options that do not change what is learned.
 #[derive(Debug, Clone, Default)]
@@ -35,8 +44,8 @@ pub struct RunOptions {
 pub struct TrainSummary {
     /// Epochs completed in total (over all invocations).
     pub epochs: usize,
-    /// Best validation min-FDE and its epoch.
-    pub best_val_fde: f64,
+    /// Best validation metric (min-FDE in ET space, the NLL-based metric for Euclidean).
+    pub best_val: f64,
     /// Epoch of the best checkpoint.
     pub best_epoch: usize,
     /// Whether all `num_epochs` are done.
@@ -84,95 +93,284 @@ fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> f64 {
     })
 }
 
-/// Trains (or resumes) an ET-space model in `dir`: `dir/latest` is the resumable snapshot after
-/// every epoch, `dir/best` the weights with the strictly lowest validation min-FDE.
-pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<TrainSummary> {
-    if config.space != Space::Et {
-        return Err(Error::Config("this trainer runs ET-space models; see `train_euclidean`".into()));
+/// A model with its data and optimizer, as the epoch loop sees it.
+trait Learner {
+    /// One training epoch; returns the mean scene loss.
+    fn train_epoch(&mut self, epoch: usize, lr: f64) -> f64;
+    /// The selection metric on the validation scenes (lower is better).
+    fn validate(&self) -> f64;
+    /// The weights.
+    fn vars(&self) -> &VarStore;
+    /// The optimizer.
+    fn optimizer(&self) -> &dyn Optimizer;
+    /// Model state stored beside the weights (the ET descriptor), or null.
+    fn extra_state(&self) -> Value;
+}
+
+struct EtLearner {
+    model: EigenTrajectory,
+    vars: VarStore,
+    optimizer: AdamW,
+    config: TrainConfig,
+    train: Vec<PreparedBatch>,
+    val: Vec<PreparedBatch>,
+}
+
+impl Learner for EtLearner {
+    fn train_epoch(&mut self, _epoch: usize, lr: f64) -> f64 {
+        train_epoch(&self.model, &mut self.optimizer, &self.train, &self.config, lr)
     }
-    tch::manual_seed(config.seed as i64);
+    fn validate(&self) -> f64 {
+        validate(&self.model, &self.val)
+    }
+    fn vars(&self) -> &VarStore {
+        &self.vars
+    }
+    fn optimizer(&self) -> &dyn Optimizer {
+        &self.optimizer
+    }
+    fn extra_state(&self) -> Value {
+        et_state_json(&self.model.state)
+    }
+}
+
+fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Optimizer) -> Result<()> {
+    checkpoint::load_weights(snapshot, vars)?;
+    let missing = optimizer.load_state(&checkpoint::load_optimizer(snapshot)?);
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(Error::Checkpoint { path: snapshot.to_path_buf(), message: format!("optimizer state lacks {missing:?}") })
+    }
+}
+
+fn fresh_record(init_seconds: f64, val_metric: &str) -> Value {
+    json!({"epochs_done": 0, "best_val": null, "best_epoch": null, "history": [],
+        "init_seconds": init_seconds, "val_metric": val_metric})
+}
+
+/// Trains (or resumes) a model in `dir`: `dir/latest` is the resumable snapshot after every
+/// epoch, `dir/best` the weights with the strictly lowest validation metric (min-FDE in ET
+/// space, the original's NLL-based metric for the Euclidean baseline).
+pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<TrainSummary> {
     tch::set_num_threads(1);
     let train_data = load_split(config, Split::Train, options.scene_limit)?;
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
-    let latest = dir.join("latest");
-    let resumed = checkpoint::existing(&latest);
-
+    let resumed = checkpoint::existing(&dir.join("latest"));
+    let record = resumed.as_deref().map(checkpoint::read_state).transpose()?;
     let mut vars = VarStore::new(Device::Cpu);
-    let (state, mut record) = match &resumed {
-        Some(snapshot) => {
-            let record = checkpoint::read_state(snapshot)?;
-            (et_state_from_json(&record["et_state"], snapshot)?, record)
+    match config.space {
+        Space::Et => {
+            let (state, record) = match (&record, &resumed) {
+                (Some(record), Some(snapshot)) => (et_state_from_json(&record["et_state"], snapshot)?, record.clone()),
+                _ => {
+                    let started = Instant::now();
+                    let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
+                    let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
+                    let state = EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &anchors)?;
+                    (state, fresh_record(started.elapsed().as_secs_f64(), "min_fde"))
+                }
+            };
+            let model = seeded(config.seed as i64, || build_model(config, state, &vars));
+            let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
+            if let Some(snapshot) = &resumed {
+                load_resumable(snapshot, &mut vars, &mut optimizer)?;
+            }
+            let train = prepare_scenes(&model, &train_data.scenes, true)?;
+            let val = prepare_scenes(&model, &val_data.scenes, true)?;
+            let mut learner = EtLearner { model, vars, optimizer, config: config.clone(), train, val };
+            run_epochs(&mut learner, config, dir, record, options)
         }
-        None => {
-            let started = Instant::now();
-            let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
-            let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
-            let state = EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &anchors)?;
-            let record = json!({"epochs_done": 0, "best_val_fde": null, "best_epoch": null, "history": [],
-                "init_seconds": started.elapsed().as_secs_f64()});
-            (state, record)
-        }
-    };
-    let model = build_model(config, state, &vars);
-    let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
-    if let Some(snapshot) = &resumed {
-        checkpoint::load_weights(snapshot, &mut vars)?;
-        let missing = optimizer.load_state(&checkpoint::load_optimizer(snapshot)?);
-        if !missing.is_empty() {
-            return Err(Error::Checkpoint {
-                path: snapshot.clone(),
-                message: format!("optimizer state lacks {missing:?}"),
+        Space::Euclidean => {
+            let net = seeded(config.seed as i64, || {
+                EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64)
             });
+            let mut optimizer = Sgd::new(vars.variables().into_iter().collect());
+            if let Some(snapshot) = &resumed {
+                load_resumable(snapshot, &mut vars, &mut optimizer)?;
+            }
+            let record = record.unwrap_or_else(|| fresh_record(0.0, "nll"));
+            let train = train_data.scenes.iter().map(EuclideanScene::new).collect();
+            let val = val_data.scenes.iter().map(EuclideanScene::new).collect();
+            let mut learner = EuclideanLearner { net, vars, optimizer, config: config.clone(), train, val };
+            run_epochs(&mut learner, config, dir, record, options)
         }
     }
-    let train_batches = prepare_scenes(&model, &train_data.scenes, true)?;
-    let val_batches = prepare_scenes(&model, &val_data.scenes, true)?;
+}
 
+fn run_epochs(
+    learner: &mut dyn Learner,
+    config: &TrainConfig,
+    dir: &Path,
+    mut record: Value,
+    options: &RunOptions,
+) -> Result<TrainSummary> {
     let start_epoch = record["epochs_done"].as_u64().unwrap_or(0) as usize;
-    let mut best = record["best_val_fde"].as_f64().unwrap_or(f64::INFINITY);
+    let mut best = record["best_val"].as_f64().unwrap_or(f64::INFINITY);
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
     let bar = progress_bar(options.progress, config.num_epochs, start_epoch);
     let mut train_seconds = 0.0;
     for epoch in start_epoch..last_epoch {
         let started = Instant::now();
         let lr = config.lr_at(epoch);
-        let loss = train_epoch(&model, &mut optimizer, &train_batches, config, lr);
+        let loss = learner.train_epoch(epoch, lr);
         let seconds = started.elapsed().as_secs_f64();
         train_seconds += seconds;
         let val_started = Instant::now();
-        let val_fde = validate(&model, &val_batches);
+        let val = learner.validate();
         let val_seconds = val_started.elapsed().as_secs_f64();
-        let improved = val_fde < best;
+        let improved = val < best;
         if improved {
-            best = val_fde;
-            record["best_val_fde"] = json!(val_fde);
+            best = val;
+            record["best_val"] = json!(val);
             record["best_epoch"] = json!(epoch);
         }
         record["epochs_done"] = json!(epoch + 1);
         record["history"].as_array_mut().expect("history is a list").push(json!({
-            "epoch": epoch, "lr": lr, "train_loss": loss, "val_fde": val_fde, "train_seconds": seconds, "val_seconds": val_seconds,
+            "epoch": epoch, "lr": lr, "train_loss": loss, "val": val, "train_seconds": seconds, "val_seconds": val_seconds,
         }));
         record["config"] = serde_json::to_value(config).expect("config serialises");
-        record["et_state"] = et_state_json(&model.state);
+        record["et_state"] = learner.extra_state();
         if improved {
-            checkpoint::save(&dir.join("best"), &Snapshot { vars: &vars, optimizer: None, state: record.clone() })?;
+            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
+            checkpoint::save(&dir.join("best"), &snapshot)?;
         }
-        checkpoint::save(
-            &latest,
-            &Snapshot { vars: &vars, optimizer: Some(optimizer.state()), state: record.clone() },
-        )?;
-        bar.set_message(format!("loss {loss:.4}  val FDE {val_fde:.4}  best {best:.4}"));
+        let snapshot =
+            Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state: record.clone() };
+        checkpoint::save(&dir.join("latest"), &snapshot)?;
+        bar.set_message(format!("loss {loss:.4}  val {val:.4}  best {best:.4}"));
         bar.inc(1);
     }
     bar.finish_and_clear();
     let epochs = record["epochs_done"].as_u64().unwrap_or(0) as usize;
     Ok(TrainSummary {
         epochs,
-        best_val_fde: best,
+        best_val: best,
         best_epoch: record["best_epoch"].as_u64().unwrap_or(0) as usize,
         finished: epochs >= config.num_epochs,
         train_seconds_per_epoch: train_seconds / (last_epoch.saturating_sub(start_epoch)).max(1) as f64,
     })
+}
+
+/// One scene in the Euclidean baseline's terms: displacements and their graph.
+struct EuclideanScene {
+    /// `(T_obs, N, 2)`; the first observed displacement is 0, as in the original loader.
+    rel_obs: Tensor,
+    /// `(T_obs, N, N)`.
+    adjacency: Tensor,
+    /// `(T_pred, N, 2)`; the first is the first future point minus the last observed one.
+    rel_fut: Tensor,
+}
+
+impl EuclideanScene {
+    fn new(scene: &Scene) -> Self {
+        let (rel_obs, rel_fut) = displacements(scene.obs.view(), Some(scene.fut.view()));
+        let adjacency = EuclideanStgcnn::adjacency(&rel_obs);
+        Self { rel_obs, adjacency, rel_fut: rel_fut.expect("futures given") }
+    }
+}
+
+/// Displacements `p_t − p_{t−1}` over the window, `rel_0 = 0`, as `(T, N, 2)` tensors.
+fn displacements(obs: ndarray::ArrayView3<f64>, fut: Option<ndarray::ArrayView3<f64>>) -> (Tensor, Option<Tensor>) {
+    let (n, t_obs, _) = obs.dim();
+    let rel = |traj: &dyn Fn(usize, usize, usize) -> f64, steps: usize, first_prev: &dyn Fn(usize, usize) -> f64| {
+        let mut out = vec![0f32; steps * n * 2];
+        for t in 0..steps {
+            for p in 0..n {
+                for d in 0..2 {
+                    let prev = if t == 0 { first_prev(p, d) } else { traj(p, t - 1, d) };
+                    out[(t * n + p) * 2 + d] = (traj(p, t, d) - prev) as f32;
+                }
+            }
+        }
+        Tensor::from_slice(&out).view([steps as i64, n as i64, 2])
+    };
+    let rel_obs = rel(&|p, t, d| obs[[p, t, d]], t_obs, &|p, d| obs[[p, 0, d]]);
+    let rel_fut = fut.map(|f| rel(&|p, t, d| f[[p, t, d]], f.shape()[1], &|p, d| obs[[p, t_obs - 1, d]]));
+    (rel_obs, rel_fut)
+}
+
+struct EuclideanLearner {
+    net: EuclideanStgcnn,
+    vars: VarStore,
+    optimizer: Sgd,
+    config: TrainConfig,
+    train: Vec<EuclideanScene>,
+    val: Vec<EuclideanScene>,
+}
+
+/// The original's scene accumulation (euclidean-baselines.md §0.4): with a 1-based counter b, scene
+/// b's loss is added unless b is a multiple of `batch` or the last scene; at those scenes the
+/// sum / `batch` is one group (so each step sees 127 of 128 scene losses), handed to `step`.
+/// Returns the mean group loss.
+fn accumulate(
+    net: &EuclideanStgcnn,
+    batch: usize,
+    scenes: &[&EuclideanScene],
+    train: bool,
+    mut step: impl FnMut(Tensor),
+) -> (f64, usize) {
+    let mut sum: Option<Tensor> = None;
+    let (mut total, mut groups) = (0.0, 0usize);
+    for (b, scene) in scenes.iter().enumerate().map(|(b, s)| (b + 1, s)) {
+        let params = net.forward(&scene.rel_obs, &scene.adjacency, train);
+        let loss = et_loss::bivariate_nll(&params, &scene.rel_fut);
+        if b % batch != 0 && b != scenes.len() {
+            sum = Some(match sum.take() {
+                Some(s) => s + loss,
+                None => loss,
+            });
+        } else if let Some(s) = sum.take() {
+            let group = s / batch as f64;
+            total += group.double_value(&[]);
+            groups += 1;
+            step(group);
+        }
+    }
+    (total / groups.max(1) as f64, groups)
+}
+
+impl Learner for EuclideanLearner {
+    fn train_epoch(&mut self, epoch: usize, lr: f64) -> f64 {
+        // A fresh permutation per epoch from (seed, epoch): shuffled like the original, and the same
+        // after a resume.
+        let seed = (self.config.seed as i64).wrapping_mul(1_000_003).wrapping_add(epoch as i64);
+        let order: Vec<i64> = seeded(seed, || Tensor::randperm(self.train.len() as i64, (Kind::Int64, Device::Cpu)))
+            .try_into()
+            .expect("int64 permutation");
+        let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i as usize]).collect();
+        let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
+        accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
+            optimizer.zero_grad();
+            group.backward();
+            if let Some(max_norm) = clip {
+                optimizer.clip_grad_norm(max_norm);
+            }
+            optimizer.step(lr);
+        })
+        .0
+    }
+
+    fn validate(&self) -> f64 {
+        let scenes: Vec<&EuclideanScene> = self.val.iter().collect();
+        tch::no_grad(|| {
+            let (mean, groups) = accumulate(&self.net, self.config.batch_size, &scenes, false, |_| {});
+            // The original divides the summed group means by the number of scenes.
+            mean * groups as f64 / scenes.len().max(1) as f64
+        })
+    }
+
+    fn vars(&self) -> &VarStore {
+        &self.vars
+    }
+
+    fn optimizer(&self) -> &dyn Optimizer {
+        &self.optimizer
+    }
+
+    fn extra_state(&self) -> Value {
+        Value::Null
+    }
 }
 
 /// One epoch of the sequenced regime: one scene per forward, in fixed order; the scene losses of
@@ -180,7 +378,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
 /// `batch_size`, and give one clipped AdamW step. Returns the mean scene loss.
 pub fn train_epoch(
     model: &EigenTrajectory,
-    optimizer: &mut AdamW,
+    optimizer: &mut dyn Optimizer,
     batches: &[PreparedBatch],
     config: &TrainConfig,
     lr: f64,
@@ -218,12 +416,17 @@ fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
     bar
 }
 
+/// The learned model of a snapshot.
+enum TrainedModel {
+    Et(Box<EigenTrajectory>),
+    Euclidean(EuclideanStgcnn),
+}
+
 /// A trained model loaded from a snapshot folder (`…/best` or `…/latest`).
 pub struct Trained {
     /// Its configuration.
     pub config: TrainConfig,
-    /// The model.
-    pub model: EigenTrajectory,
+    model: TrainedModel,
     _vars: VarStore,
 }
 
@@ -236,33 +439,62 @@ pub fn load_trained(dir: &Path) -> Result<Trained> {
     let record = checkpoint::read_state(&dir)?;
     let config: TrainConfig = serde_json::from_value(record["config"].clone())
         .map_err(|e| Error::Checkpoint { path: dir.join("state.json"), message: format!("config: {e}") })?;
-    let state = et_state_from_json(&record["et_state"], &dir)?;
     let mut vars = VarStore::new(Device::Cpu);
-    let model = build_model(&config, state, &vars);
+    let state = match config.space {
+        Space::Et => Some(et_state_from_json(&record["et_state"], &dir)?),
+        Space::Euclidean => None,
+    };
+    // The initial weights are overwritten below, but drawing them must not disturb seeded work on
+    // other threads.
+    let model = seeded(config.seed as i64, || match state {
+        Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars))),
+        None => {
+            TrainedModel::Euclidean(EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64))
+        }
+    });
     checkpoint::load_weights(&dir, &mut vars)?;
     Ok(Trained { config, model, _vars: vars })
 }
 
 impl Trained {
-    /// Test metrics: one scene per forward, every metric per pedestrian.
+    /// Test metrics: one scene per forward, every metric per pedestrian. Sampling (Euclidean
+    /// baseline) is seeded with the config's seed.
     pub fn test(&self, limit: Option<usize>) -> Result<PedMetrics> {
         let test = load_split(&self.config, Split::Test, limit)?;
-        let mut all = PedMetrics::default();
-        for scene in &test.scenes {
-            let futures = self.predict(scene.obs.view())?;
-            all.extend(PedMetrics::of_scene(futures.view(), scene.fut.view(), COLLISION_DISTANCE)?);
-        }
-        Ok(all)
+        seeded(self.config.seed as i64, || {
+            let mut all = PedMetrics::default();
+            for scene in &test.scenes {
+                let futures = self.predict(scene.obs.view())?;
+                all.extend(PedMetrics::of_scene(futures.view(), scene.fut.view(), COLLISION_DISTANCE)?);
+            }
+            Ok(all)
+        })
     }
 
-    /// S futures of each pedestrian of one scene, in world coordinates.
+    /// S futures of each pedestrian of one scene, in world coordinates. The Euclidean baseline
+    /// samples from libtorch's global generator (seed it with `tch::manual_seed` to repeat a draw).
     ///
     /// # Shapes
     /// `obs`: `(N, T_obs, 2)` → `(S, N, T_pred, 2)`.
     pub fn predict(&self, obs: ndarray::ArrayView3<f64>) -> Result<ndarray::Array4<f64>> {
-        let batch = self.model.prepare(obs, None, vec![obs.shape()[0] as i64])?;
-        let futures = tch::no_grad(|| self.model.forward(&batch, false).futures.to_kind(Kind::Float));
-        Ok(to_array4(&futures))
+        let n = obs.shape()[0] as i64;
+        let futures = match &self.model {
+            TrainedModel::Et(model) => {
+                let batch = model.prepare(obs, None, vec![n])?;
+                tch::no_grad(|| model.forward(&batch, false).futures)
+            }
+            TrainedModel::Euclidean(net) => {
+                let (rel_obs, _) = displacements(obs, None);
+                let last: Vec<f32> =
+                    obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).iter().map(|&v| v as f32).collect();
+                let last = Tensor::from_slice(&last).view([n, 2]);
+                tch::no_grad(|| {
+                    let params = net.forward(&rel_obs, &EuclideanStgcnn::adjacency(&rel_obs), false);
+                    EuclideanStgcnn::sample_paths(&params, &last, self.config.num_samples as i64)
+                })
+            }
+        };
+        Ok(to_array4(&futures.to_kind(Kind::Float)))
     }
 }
 

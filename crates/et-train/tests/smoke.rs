@@ -35,7 +35,7 @@ fn constant_velocity_fde(config: &TrainConfig) -> f64 {
 fn history(dir: &Path) -> Vec<Value> {
     let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state written");
     let state: Value = serde_json::from_str(&text).expect("json");
-    state["history"].as_array().expect("history").iter().map(|h| h["val_fde"].clone()).collect()
+    state["history"].as_array().expect("history").iter().map(|h| h["val"].clone()).collect()
 }
 
 #[test]
@@ -47,11 +47,11 @@ fn two_epochs_beat_constant_velocity_deterministically_and_resume_exactly() {
     let first = train(&config, &a, &options(None)).expect("trains");
     assert!(first.finished && first.epochs == 2);
     let cv = constant_velocity_fde(&config);
-    assert!(first.best_val_fde < cv, "val min-FDE {} is not below constant velocity {cv}", first.best_val_fde);
+    assert!(first.best_val < cv, "val min-FDE {} is not below constant velocity {cv}", first.best_val);
 
     // Same seed, same numbers.
     let second = train(&config, &b, &options(None)).expect("trains");
-    assert_eq!((second.best_val_fde, second.best_epoch), (first.best_val_fde, first.best_epoch));
+    assert_eq!((second.best_val, second.best_epoch), (first.best_val, first.best_epoch));
     assert_eq!(history(&a), history(&b));
 
     // Stopped after one epoch (as a kill would leave it), then resumed: the same run.
@@ -60,10 +60,27 @@ fn two_epochs_beat_constant_velocity_deterministically_and_resume_exactly() {
     let resumed = train(&config, &c, &options(None)).expect("resumes");
     assert_eq!(resumed.epochs, 2);
     assert_eq!(history(&a), history(&c));
-    assert_eq!(resumed.best_val_fde, first.best_val_fde);
+    assert_eq!(resumed.best_val, first.best_val);
 
     // The best checkpoint loads and tests.
     let trained = load_trained(&a.join("best")).expect("loads");
     let metrics = trained.test(Some(5)).expect("tests").mean();
     assert!(metrics.ade.is_finite() && metrics.fde >= metrics.ade * 0.5);
+}
+
+#[test]
+fn euclidean_stgcnn_trains_deterministically_and_resumes_exactly() {
+    let config = TrainConfig { num_epochs: 2, batch_size: 16, seed: 3, ..TrainConfig::euclidean_stgcnn("zara1") };
+    let root = tempfile::tempdir().expect("tempdir");
+    let (a, c) = (root.path().join("a"), root.path().join("c"));
+    let full = train(&config, &a, &options(None)).expect("trains");
+    assert!(full.finished && full.best_val.is_finite());
+    train(&config, &c, &options(Some(1))).expect("first epoch");
+    train(&config, &c, &options(None)).expect("resumes");
+    assert_eq!(history(&a), history(&c));
+    // Sampling is seeded: two test passes agree.
+    let trained = load_trained(&a.join("best")).expect("loads");
+    let (m1, m2) = (trained.test(Some(5)).expect("tests").mean(), trained.test(Some(5)).expect("tests").mean());
+    assert_eq!(m1, m2);
+    assert!(m1.ade.is_finite());
 }
