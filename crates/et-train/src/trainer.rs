@@ -419,7 +419,7 @@ fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
 /// The learned model of a snapshot.
 enum TrainedModel {
     Et(Box<EigenTrajectory>),
-    Euclidean(EuclideanStgcnn),
+    Euclidean(Box<EuclideanStgcnn>),
 }
 
 /// A trained model loaded from a snapshot folder (`…/best` or `…/latest`).
@@ -448,9 +448,11 @@ pub fn load_trained(dir: &Path) -> Result<Trained> {
     // other threads.
     let model = seeded(config.seed as i64, || match state {
         Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars))),
-        None => {
-            TrainedModel::Euclidean(EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64))
-        }
+        None => TrainedModel::Euclidean(Box::new(EuclideanStgcnn::new(
+            &vars.root(),
+            config.obs_len as i64,
+            config.pred_len as i64,
+        ))),
     });
     checkpoint::load_weights(&dir, &mut vars)?;
     Ok(Trained { config, model, _vars: vars })
