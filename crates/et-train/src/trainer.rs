@@ -384,15 +384,19 @@ pub fn train_epoch(
     lr: f64,
 ) -> f64 {
     let mut total = 0.0;
+    let mut group: Option<Tensor> = None;
     optimizer.zero_grad();
     for (i, batch) in batches.iter().enumerate() {
         let out = model.forward(batch, true);
         let loss = model.loss(batch, &out).expect("training batches have futures").total;
         total += loss.double_value(&[]);
-        // Backpropagating each scene's share accumulates the same gradient as the sum, without
-        // keeping 128 graphs alive.
-        (loss / config.batch_size as f64).backward();
+        group = Some(match group.take() {
+            Some(sum) => sum + loss,
+            None => loss,
+        });
         if (i + 1) % config.batch_size == 0 || i + 1 == batches.len() {
+            // One backward through the group's summed graph: far fewer autograd passes than one per scene.
+            (group.take().expect("the group has a scene") / config.batch_size as f64).backward();
             if let Some(max_norm) = config.clip_grad {
                 optimizer.clip_grad_norm(max_norm);
             }
