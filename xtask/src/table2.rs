@@ -32,6 +32,9 @@ pub struct Args {
     /// Cells trained at once (each on one thread).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
+    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// Only print the table from the finished cells.
     #[arg(long)]
     report_only: bool,
@@ -104,7 +107,7 @@ pub fn run(args: &Args) -> Result<()> {
             for _ in 0..args.jobs.max(1) {
                 scope.spawn(|| {
                     while let Some(cell) = queue.lock().expect("queue").next() {
-                        if let Err(e) = run_cell(&cell, &cells_dir, args.epochs) {
+                        if let Err(e) = run_cell(&cell, &cells_dir, args.epochs, &args.device) {
                             eprintln!("{}: {e:#}", cell.name());
                             failures.lock().expect("failures").push(cell.name());
                         }
@@ -120,7 +123,8 @@ pub fn run(args: &Args) -> Result<()> {
     report(&cells, &cells_dir, &args.out_dir)
 }
 
-fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>) -> Result<()> {
+fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+    let device = et_train::device(device)?;
     let dir = cells_dir.join(cell.name());
     let result = dir.join("cell.json");
     let config = cell.config(epochs);
@@ -132,8 +136,8 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>) -> Result<()> 
         }
     }
     eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
-    let summary = train(&config, &dir.join("run"), &RunOptions { progress: false, ..RunOptions::default() })?;
-    let trained = load_trained(&dir.join("run/best"))?;
+    let summary = train(&config, &dir.join("run"), &RunOptions { device, ..RunOptions::default() })?;
+    let trained = load_trained(&dir.join("run/best"), device)?;
     let metrics = trained.test(None)?.mean();
     let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
     let history = record["history"].as_array().cloned().unwrap_or_default();

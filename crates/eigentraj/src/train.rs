@@ -22,6 +22,22 @@ pub struct TrainArgs {
     /// Use only the first N scenes of train and val (quick checks).
     #[arg(long)]
     scene_limit: Option<usize>,
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// Where the model runs.
+#[derive(clap::Args)]
+pub struct DeviceArg {
+    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+impl DeviceArg {
+    fn get(&self) -> Result<tch::Device> {
+        Ok(et_train::device(&self.device)?)
+    }
 }
 
 /// Options of `test`.
@@ -33,6 +49,8 @@ pub struct TestArgs {
     /// Also write the metrics (same JSON as `evaluate`).
     #[arg(long)]
     json: Option<PathBuf>,
+    #[command(flatten)]
+    device: DeviceArg,
 }
 
 /// Options of `predict`.
@@ -47,6 +65,8 @@ pub struct PredictArgs {
     /// Write the futures as JSON here (default: stdout).
     #[arg(long)]
     json: Option<PathBuf>,
+    #[command(flatten)]
+    device: DeviceArg,
 }
 
 /// Runs `train`.
@@ -55,7 +75,12 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         std::fs::read_to_string(&args.config).with_context(|| format!("{}: cannot read", args.config.display()))?;
     let config = TrainConfig::from_json(&text, &args.config.display().to_string())?;
     eprintln!("config (defaults filled in):\n{}", serde_json::to_string_pretty(&config)?);
-    let options = RunOptions { scene_limit: args.scene_limit, stop_after: args.stop_after, progress: true };
+    let options = RunOptions {
+        scene_limit: args.scene_limit,
+        stop_after: args.stop_after,
+        progress: true,
+        device: args.device.get()?,
+    };
     let summary = train(&config, &args.dir, &options)?;
     println!(
         "epochs {}{}  best val min-FDE {:.4} (epoch {})  {:.2} s per training epoch",
@@ -70,7 +95,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
 
 /// Runs `test`.
 pub fn run_test(args: &TestArgs) -> Result<()> {
-    let trained = load_trained(&args.checkpoint)?;
+    let trained = load_trained(&args.checkpoint, args.device.get()?)?;
     let metrics = trained.test(None)?;
     let m = metrics.mean();
     println!(
@@ -89,7 +114,7 @@ pub fn run_test(args: &TestArgs) -> Result<()> {
 
 /// Runs `predict`: every pedestrian present in all observed steps of the last window.
 pub fn run_predict(args: &PredictArgs) -> Result<()> {
-    let trained = load_trained(&args.checkpoint)?;
+    let trained = load_trained(&args.checkpoint, args.device.get()?)?;
     let obs_len = trained.config.obs_len;
     let rows = read_rows(&args.input)?;
     // The last `obs_len` frames of the file, with everyone present in all of them.

@@ -9,7 +9,7 @@ use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtSpace, NormParams, with_y_mirror};
 use et_loss::{EtLoss, et_loss};
 use ndarray::{Array2, Array4, ArrayView3, Axis};
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Errors of the model.
 #[derive(Debug, thiserror::Error)]
@@ -106,6 +106,8 @@ pub struct EigenTrajectory {
     pub state: EtState,
     /// The learned part.
     pub backbone: Box<dyn Backbone>,
+    /// Where batches are placed (the backbone's weights must live there too).
+    pub device: Device,
 }
 
 fn tensor2(a: &Array2<f64>) -> Tensor {
@@ -165,7 +167,7 @@ impl EigenTrajectory {
             x[[k, i]] = last[[i, 0]] - mean[0];
             x[[k + 1, i]] = last[[i, 1]] - mean[1];
         }
-        let x = tensor2(&x);
+        let x = tensor2(&x).to_device(self.device);
 
         let per_ped = |f: &dyn Fn(bool) -> Tensor| Tensor::stack(&mask.iter().map(|&m| f(m)).collect::<Vec<_>>(), 0);
         let u_moving = tensor2(&self.state.space.moving.pred.vectors().to_owned());
@@ -186,13 +188,14 @@ impl EigenTrajectory {
             (tensor2(&c_fut), Tensor::from_slice(&gt).view([n as i64, f.shape()[1] as i64, 2]))
         });
         let prepared = self.backbone.prepare(&x);
+        let on = |t: Tensor| t.to_device(self.device);
         Ok(PreparedBatch {
             input: EtInput { x, prepared, scene_sizes },
-            u_pred,
-            anchors,
-            denorm: Tensor::from_slice(&denorm).view([n as i64, 2, 2]),
-            origin: Tensor::from_slice(&origin).view([n as i64, 1, 2]),
-            targets,
+            u_pred: on(u_pred),
+            anchors: on(anchors),
+            denorm: on(Tensor::from_slice(&denorm).view([n as i64, 2, 2])),
+            origin: on(Tensor::from_slice(&origin).view([n as i64, 1, 2])),
+            targets: targets.map(|(c, gt)| (on(c), on(gt))),
         })
     }
 
@@ -221,7 +224,8 @@ impl EigenTrajectory {
 /// `(S, N, T, 2)` tensor → same array, float64.
 pub fn to_array4(futures: &Tensor) -> Array4<f64> {
     let size: Vec<usize> = futures.size().iter().map(|&d| d as usize).collect();
-    let flat: Vec<f32> = Vec::try_from(futures.to_kind(Kind::Float).contiguous().view([-1])).expect("float tensor");
+    let flat: Vec<f32> = Vec::try_from(futures.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]))
+        .expect("float tensor");
     Array4::from_shape_vec((size[0], size[1], size[2], size[3]), flat.into_iter().map(f64::from).collect())
         .expect("size matches")
 }

@@ -27,6 +27,14 @@ fn stgcnn(c: &mut Criterion) {
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3)));
+    group.bench_function("forward and loss, train mode", |b| {
+        b.iter(|| {
+            batches
+                .iter()
+                .map(|s| model.loss(s, &model.forward(s, true)).map_or(0.0, |l| l.total.double_value(&[])))
+                .sum::<f64>()
+        })
+    });
     group.bench_function("inference", |b| {
         b.iter(|| tch::no_grad(|| batches.iter().map(|s| model.forward(s, false).futures.size()[1]).sum::<i64>()))
     });

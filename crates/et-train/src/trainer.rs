@@ -29,7 +29,7 @@ fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
 }
 
 /// Options that do not change what is learned.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct RunOptions {
     /// Use only the first scenes of train and val (quick checks).
     pub scene_limit: Option<usize>,
@@ -37,6 +37,28 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Where to train (CPU unless a CUDA libtorch and a GPU are there; see [`device`]).
+    pub device: Device,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self { scene_limit: None, stop_after: None, progress: false, device: Device::Cpu }
+    }
+}
+
+/// `cpu` or `cuda`; CUDA only where this libtorch build has it and a GPU is present.
+pub fn device(name: &str) -> Result<Device> {
+    match name {
+        "cpu" => Ok(Device::Cpu),
+        "cuda" if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        "cuda" => Err(Error::Config(
+            "--device cuda: this libtorch has no CUDA support or no GPU is visible (scripts/setup installs the CPU \
+             libraries only; point LIBTORCH at a CUDA libtorch to use a GPU)"
+                .into(),
+        )),
+        other => Err(Error::Config(format!("--device {other:?}: expected cpu or cuda"))),
+    }
 }
 
 /// How a training run ended.
@@ -67,8 +89,9 @@ pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> R
 
 /// The model a config describes, with its weights in `vars`.
 pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> EigenTrajectory {
+    let device = vars.device();
     let backbone = EtStgcnn::new(&vars.root(), config.k as i64, config.num_samples as i64);
-    EigenTrajectory { state, backbone: Box::new(backbone) }
+    EigenTrajectory { state, backbone: Box::new(backbone), device }
 }
 
 /// One prepared batch per scene (the sequenced regime).
@@ -158,7 +181,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
     let resumed = checkpoint::existing(&dir.join("latest"));
     let record = resumed.as_deref().map(checkpoint::read_state).transpose()?;
-    let mut vars = VarStore::new(Device::Cpu);
+    let mut vars = VarStore::new(options.device);
     match config.space {
         Space::Et => {
             let (state, record) = match (&record, &resumed) {
@@ -190,8 +213,8 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
             }
             let record = record.unwrap_or_else(|| fresh_record(0.0, "nll"));
-            let train = train_data.scenes.iter().map(EuclideanScene::new).collect();
-            let val = val_data.scenes.iter().map(EuclideanScene::new).collect();
+            let train = train_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
+            let val = val_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
             let mut learner = EuclideanLearner { net, vars, optimizer, config: config.clone(), train, val };
             run_epochs(&mut learner, config, dir, record, options)
         }
@@ -263,10 +286,11 @@ struct EuclideanScene {
 }
 
 impl EuclideanScene {
-    fn new(scene: &Scene) -> Self {
+    fn new(scene: &Scene, device: Device) -> Self {
         let (rel_obs, rel_fut) = displacements(scene.obs.view(), Some(scene.fut.view()));
+        let rel_obs = rel_obs.to_device(device);
         let adjacency = EuclideanStgcnn::adjacency(&rel_obs);
-        Self { rel_obs, adjacency, rel_fut: rel_fut.expect("futures given") }
+        Self { rel_obs, adjacency, rel_fut: rel_fut.expect("futures given").to_device(device) }
     }
 }
 
@@ -435,7 +459,7 @@ pub struct Trained {
 }
 
 /// Loads a snapshot.
-pub fn load_trained(dir: &Path) -> Result<Trained> {
+pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
     let dir = checkpoint::existing(dir).ok_or_else(|| Error::Checkpoint {
         path: dir.join("state.json"),
         message: "no checkpoint here (expected a folder with state.json and weights.safetensors)".into(),
@@ -443,7 +467,7 @@ pub fn load_trained(dir: &Path) -> Result<Trained> {
     let record = checkpoint::read_state(&dir)?;
     let config: TrainConfig = serde_json::from_value(record["config"].clone())
         .map_err(|e| Error::Checkpoint { path: dir.join("state.json"), message: format!("config: {e}") })?;
-    let mut vars = VarStore::new(Device::Cpu);
+    let mut vars = VarStore::new(device);
     let state = match config.space {
         Space::Et => Some(et_state_from_json(&record["et_state"], &dir)?),
         Space::Euclidean => None,
@@ -490,10 +514,12 @@ impl Trained {
                 tch::no_grad(|| model.forward(&batch, false).futures)
             }
             TrainedModel::Euclidean(net) => {
+                let device = self._vars.device();
                 let (rel_obs, _) = displacements(obs, None);
+                let rel_obs = rel_obs.to_device(device);
                 let last: Vec<f32> =
                     obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).iter().map(|&v| v as f32).collect();
-                let last = Tensor::from_slice(&last).view([n, 2]);
+                let last = Tensor::from_slice(&last).view([n, 2]).to_device(device);
                 tch::no_grad(|| {
                     let params = net.forward(&rel_obs, &EuclideanStgcnn::adjacency(&rel_obs), false);
                     EuclideanStgcnn::sample_paths(&params, &last, self.config.num_samples as i64)

@@ -13,7 +13,7 @@ fn config() -> TrainConfig {
 }
 
 fn options(stop_after: Option<usize>) -> RunOptions {
-    RunOptions { scene_limit: Some(SCENES), stop_after, progress: false }
+    RunOptions { scene_limit: Some(SCENES), stop_after, ..RunOptions::default() }
 }
 
 /// Mean final displacement error of constant-velocity extrapolation on the same validation scenes.
@@ -63,7 +63,7 @@ fn two_epochs_beat_constant_velocity_deterministically_and_resume_exactly() {
     assert_eq!(resumed.best_val, first.best_val);
 
     // The best checkpoint loads and tests.
-    let trained = load_trained(&a.join("best")).expect("loads");
+    let trained = load_trained(&a.join("best"), tch::Device::Cpu).expect("loads");
     let metrics = trained.test(Some(5)).expect("tests").mean();
     assert!(metrics.ade.is_finite() && metrics.fde >= metrics.ade * 0.5);
 }
@@ -79,7 +79,7 @@ fn euclidean_stgcnn_trains_deterministically_and_resumes_exactly() {
     train(&config, &c, &options(None)).expect("resumes");
     assert_eq!(history(&a), history(&c));
     // Sampling is seeded: two test passes agree.
-    let trained = load_trained(&a.join("best")).expect("loads");
+    let trained = load_trained(&a.join("best"), tch::Device::Cpu).expect("loads");
     let (m1, m2) = (trained.test(Some(5)).expect("tests").mean(), trained.test(Some(5)).expect("tests").mean());
     assert_eq!(m1, m2);
     assert!(m1.ade.is_finite());
