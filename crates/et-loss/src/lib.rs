@@ -20,7 +20,8 @@ use tch::{Kind, Tensor};
 
 /// The three terms and their sum.
 pub struct EtLoss {
-    /// `coeff + ade + fde`, with NaN replaced by 0 (the reference's guard).
+    /// `coeff + ade + fde`. The reference replaces a NaN total by 0; check [`EtLoss::is_nan`]
+    /// and skip the backward pass, which contributes the same zero gradient.
     pub total: Tensor,
     /// `mean_n min_s ‖ĉ − c‖₂` in normalised units.
     pub coeff: Tensor,
@@ -30,18 +31,33 @@ pub struct EtLoss {
     pub fde: Tensor,
 }
 
-/// EigenTrajectory's loss: three winner-takes-all terms, each with its own best sample.
+impl EtLoss {
+    /// Whether the total is NaN (the reference's guard then uses 0).
+    pub fn is_nan(&self) -> bool {
+        self.total.double_value(&[]).is_nan()
+    }
+}
+
+/// The winner-takes-all terms from distances: each term takes its own best sample.
+///
+/// # Shapes
+/// `coeff_dist`: `(N, S)` coefficient distances; `point_errors`: `(N, T, S)` Euclidean errors.
+pub fn wta_loss(coeff_dist: &Tensor, point_errors: &Tensor) -> EtLoss {
+    let coeff = coeff_dist.min_dim(1, false).0.mean(Kind::Float);
+    let ade = point_errors.mean_dim(&[1i64][..], false, Kind::Float).min_dim(1, false).0.mean(Kind::Float);
+    let fde = point_errors.select(1, -1).min_dim(1, false).0.mean(Kind::Float);
+    let total = &coeff + &ade + &fde;
+    EtLoss { total, coeff, ade, fde }
+}
+
+/// EigenTrajectory's loss from world-space futures: three winner-takes-all terms.
 ///
 /// # Shapes
 /// `c_hat`: `(k, N, S)`, `c_gt`: `(k, N)`, `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)`.
 pub fn et_loss(c_hat: &Tensor, c_gt: &Tensor, pred: &Tensor, gt: &Tensor) -> EtLoss {
-    let coeff = (c_hat - c_gt.unsqueeze(2)).norm_scalaropt_dim(2, [0], false).min_dim(1, false).0.mean(Kind::Float);
+    let coeff_dist = (c_hat - c_gt.unsqueeze(2)).norm_scalaropt_dim(2, [0], false); // (N, S)
     let errors = (pred - gt.unsqueeze(0)).norm_scalaropt_dim(2, [3], false); // (S, N, T)
-    let ade = errors.mean_dim(&[2i64][..], false, Kind::Float).min_dim(0, false).0.mean(Kind::Float);
-    let fde = errors.select(2, -1).min_dim(0, false).0.mean(Kind::Float);
-    let sum = &coeff + &ade + &fde;
-    let total = sum.zeros_like().where_self(&sum.isnan(), &sum);
-    EtLoss { total, coeff, ade, fde }
+    wta_loss(&coeff_dist, &errors.permute([1, 2, 0]))
 }
 
 /// Per-element negative log-likelihood of displacements under bivariate Gaussians, clamped as the

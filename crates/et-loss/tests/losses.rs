@@ -27,13 +27,14 @@ fn each_term_takes_its_own_best_sample() {
 }
 
 #[test]
-fn nan_total_is_replaced_by_zero() {
+fn nan_total_is_reported_for_the_guard() {
     let gt = t(&[0.0, 0.0], &[1, 1, 2]);
     let pred = t(&[f32::NAN, 0.0], &[1, 1, 1, 2]);
     let zero = Tensor::zeros([1, 1], (Kind::Float, tch::Device::Cpu));
     let loss = et_loss(&zero.unsqueeze(2), &zero, &pred, &gt);
-    assert_eq!(loss.total.double_value(&[]), 0.0);
+    assert!(loss.is_nan());
     assert!(loss.ade.double_value(&[]).is_nan());
+    assert!(!et_loss(&zero.unsqueeze(2), &zero, &pred.nan_to_num(0.0, None, None), &gt).is_nan());
 }
 
 #[test]

@@ -7,7 +7,7 @@
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtSpace, NormParams, with_y_mirror};
-use et_loss::{EtLoss, et_loss};
+use et_loss::{EtLoss, et_loss, wta_loss};
 use ndarray::{Array2, Array4, ArrayView3, Axis};
 use tch::{Device, Kind, Tensor};
 
@@ -81,8 +81,8 @@ pub struct PreparedBatch {
     denorm: Tensor,
     /// `(N, 1, 2)`: last observed positions.
     origin: Tensor,
-    /// `(k, N)` future coefficients and `(N, T_pred, 2)` futures, when known.
-    targets: Option<(Tensor, Tensor)>,
+    /// What the loss needs, when the futures are known.
+    targets: Option<Targets>,
 }
 
 impl PreparedBatch {
@@ -90,6 +90,18 @@ impl PreparedBatch {
     pub fn num_peds(&self) -> i64 {
         self.origin.size()[0]
     }
+}
+
+/// Training targets of a batch.
+struct Targets {
+    /// `(k, N)` future ET coefficients.
+    coeffs: Tensor,
+    /// `(N, T_pred, 2)` futures in world coordinates.
+    futures: Tensor,
+    /// `(N, 2·T_pred, 1)` futures in each pedestrian's normalised frame.
+    normalised: Tensor,
+    /// `(N, 1, 1)`: 1 / scale, turning normalised distances into world distances.
+    inv_scale: Tensor,
 }
 
 /// What one forward pass returns.
@@ -184,9 +196,22 @@ impl EigenTrajectory {
             .collect();
         let origin: Vec<f32> = params.iter().flat_map(|p| p.origin).map(|v| v as f32).collect();
         let targets = fut.map(|f| {
+            let t = f.shape()[1] as i64;
             let gt: Vec<f32> = f.iter().map(|&v| v as f32).collect();
-            (tensor2(&c_fut), Tensor::from_slice(&gt).view([n as i64, f.shape()[1] as i64, 2]))
+            let inv_scale: Vec<f32> = params.iter().map(|p| (1.0 / p.scale) as f32).collect();
+            let futures = Tensor::from_slice(&gt).view([n as i64, t, 2]);
+            // U_k C_gt is the rank-k future; the loss compares with the true future, so normalise it.
+            let normalised = et_descriptor::normalize(f, &params).map(|a| {
+                Tensor::from_slice(&a.iter().map(|&v| v as f32).collect::<Vec<f32>>()).view([n as i64, 2 * t, 1])
+            });
+            normalised.map(|normalised| Targets {
+                coeffs: tensor2(&c_fut),
+                futures,
+                normalised,
+                inv_scale: Tensor::from_slice(&inv_scale).view([n as i64, 1, 1]),
+            })
         });
+        let targets = targets.transpose()?;
         let prepared = self.backbone.prepare(&x);
         let on = |t: Tensor| t.to_device(self.device);
         Ok(PreparedBatch {
@@ -195,7 +220,12 @@ impl EigenTrajectory {
             anchors: on(anchors),
             denorm: on(Tensor::from_slice(&denorm).view([n as i64, 2, 2])),
             origin: on(Tensor::from_slice(&origin).view([n as i64, 1, 2])),
-            targets: targets.map(|(c, gt)| (on(c), on(gt))),
+            targets: targets.map(|t| Targets {
+                coeffs: on(t.coeffs),
+                futures: on(t.futures),
+                normalised: on(t.normalised),
+                inv_scale: on(t.inv_scale),
+            }),
         })
     }
 
@@ -211,10 +241,27 @@ impl EigenTrajectory {
         Output { coeffs: c_hat.permute([1, 0, 2]), futures: world }
     }
 
-    /// The loss of a batch prepared with futures; `None` without them.
+    /// The loss of a batch prepared with futures, from world-space futures; `None` without them.
     pub fn loss(&self, batch: &PreparedBatch, output: &Output) -> Option<EtLoss> {
-        let (c_gt, gt) = batch.targets.as_ref()?;
-        Some(et_loss(&output.coeffs, c_gt, &output.futures, gt))
+        let targets = batch.targets.as_ref()?;
+        Some(et_loss(&output.coeffs, &targets.coeffs, &output.futures, &targets.futures))
+    }
+
+    /// The same loss computed in each pedestrian's normalised frame, without building world
+    /// coordinates: rotation keeps distances and the scale is undone per pedestrian
+    /// (‖Ŷ − Y‖ = ‖Ŷ' − Y'‖ / s), so it equals [`loss`](Self::loss) up to rounding with about half
+    /// the tensor operations. `None` without futures.
+    pub fn training_loss(&self, batch: &PreparedBatch, train: bool) -> Option<EtLoss> {
+        let targets = batch.targets.as_ref()?;
+        let n = batch.num_peds();
+        let correction = self.backbone.forward(&batch.input, train); // (k, N, S)
+        let c_hat = &batch.anchors + correction.permute([1, 0, 2]); // (N, k, S)
+        let coeff_dist = (&c_hat - targets.coeffs.transpose(0, 1).unsqueeze(2)).norm_scalaropt_dim(2, [1], false);
+        let s = c_hat.size()[2];
+        let diff = batch.u_pred.bmm(&c_hat) - &targets.normalised; // (N, 2T, S)
+        let t = diff.size()[1] / 2;
+        let errors = diff.view([n, t, 2, s]).norm_scalaropt_dim(2, [2], false) * &targets.inv_scale; // (N, T, S)
+        Some(wta_loss(&coeff_dist, &errors))
     }
 }
 

@@ -27,6 +27,9 @@ fn stgcnn(c: &mut Criterion) {
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3)));
+    group.bench_function("backbone forward only, train mode", |b| {
+        b.iter(|| batches.iter().map(|s| model.backbone.forward(&s.input, true).size()[1]).sum::<i64>())
+    });
     group.bench_function("forward and loss, train mode", |b| {
         b.iter(|| {
             batches

@@ -107,8 +107,7 @@ fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> f64 {
     tch::no_grad(|| {
         let (mut sum, mut n) = (0.0, 0i64);
         for batch in batches {
-            let out = model.forward(batch, false);
-            let loss = model.loss(batch, &out).expect("validation batches have futures");
+            let loss = model.training_loss(batch, false).expect("validation batches have futures");
             sum += loss.fde.double_value(&[]) * batch.num_peds() as f64;
             n += batch.num_peds();
         }
@@ -411,16 +410,20 @@ pub fn train_epoch(
     let mut group: Option<Tensor> = None;
     optimizer.zero_grad();
     for (i, batch) in batches.iter().enumerate() {
-        let out = model.forward(batch, true);
-        let loss = model.loss(batch, &out).expect("training batches have futures").total;
-        total += loss.double_value(&[]);
-        group = Some(match group.take() {
-            Some(sum) => sum + loss,
-            None => loss,
-        });
+        let loss = model.training_loss(batch, true).expect("training batches have futures");
+        // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
+        if !loss.is_nan() {
+            total += loss.total.double_value(&[]);
+            group = Some(match group.take() {
+                Some(sum) => sum + loss.total,
+                None => loss.total,
+            });
+        }
         if (i + 1) % config.batch_size == 0 || i + 1 == batches.len() {
             // One backward through the group's summed graph: far fewer autograd passes than one per scene.
-            (group.take().expect("the group has a scene") / config.batch_size as f64).backward();
+            if let Some(sum) = group.take() {
+                (sum / config.batch_size as f64).backward();
+            }
             if let Some(max_norm) = config.clip_grad {
                 optimizer.clip_grad_norm(max_norm);
             }

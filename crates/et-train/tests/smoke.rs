@@ -84,3 +84,23 @@ fn euclidean_stgcnn_trains_deterministically_and_resumes_exactly() {
     assert_eq!(m1, m2);
     assert!(m1.ade.is_finite());
 }
+
+#[test]
+fn the_normalised_frame_loss_equals_the_world_frame_loss() {
+    use et_model::EtState;
+    let config = config();
+    let data = load_split(&config, Split::Train, Some(SCENES)).expect("loads");
+    let (obs, fut) = et_data::stack_splits(&[&data]);
+    let state = EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &et_anchors::AnchorParams::new(20))
+        .expect("fits");
+    let vars = tch::nn::VarStore::new(tch::Device::Cpu);
+    let model = et_train::build_model(&config, state, &vars);
+    for batch in et_train::prepare_scenes(&model, &data.scenes, true).expect("prepares") {
+        let world = model.loss(&batch, &model.forward(&batch, false)).expect("targets");
+        let fast = model.training_loss(&batch, false).expect("targets");
+        for (a, b) in [(&world.coeff, &fast.coeff), (&world.ade, &fast.ade), (&world.fde, &fast.fde)] {
+            let (a, b) = (a.double_value(&[]), b.double_value(&[]));
+            assert!((a - b).abs() <= 1e-4 * a.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+}
