@@ -34,6 +34,7 @@ enum Table {
 }
 
 fn main() -> anyhow::Result<()> {
+    provenance::record_start();
     match Cli::parse().command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),

@@ -147,6 +147,13 @@ fn scene_cells(data_dir: &Path, dataset: Dataset, args: &Args, cache_dir: &Path)
     Ok(cells)
 }
 
+/// Seconds spent in official fits, over the cells of this table (cached ones included).
+static FIT_SECONDS: std::sync::Mutex<f64> = std::sync::Mutex::new(0.0);
+
+fn add_fit_seconds(seconds: f64) {
+    *FIT_SECONDS.lock().unwrap_or_else(std::sync::PoisonError::into_inner) += seconds;
+}
+
 /// One official-fit cell, cached under `results/cells/` so an interrupted run resumes.
 fn official_cell(
     dataset: Dataset,
@@ -160,6 +167,7 @@ fn official_cell(
     if let Ok(text) = std::fs::read_to_string(&path) {
         let v: Value = serde_json::from_str(&text).with_context(|| format!("reading cell {}", path.display()))?;
         if let (Some(o), Some(p)) = (v["obs_mm"].as_f64(), v["pred_mm"].as_f64()) {
+            add_fit_seconds(v["provenance"]["wall_s"].as_f64().unwrap_or(0.0));
             return Ok([o, p]);
         }
         bail!("{}: expected obs_mm and pred_mm numbers; delete the file to recompute it", path.display());
@@ -171,6 +179,7 @@ fn official_cell(
         *value = error_mm(&fit_official(curve, normalised.view(), settings)?, truth, params)?;
     }
     let wall_s = start.elapsed().as_secs_f64();
+    add_fit_seconds(wall_s);
     eprintln!("  {dataset} {:<14} {:>8.1} / {:>8.1} mm  ({wall_s:.0} s)", curve.label(), cell[0], cell[1]);
     let record = json!({
         "obs_mm": cell[0], "pred_mm": cell[1], "iterations": args.iterations,
@@ -221,6 +230,8 @@ pub fn run(args: &Args) -> Result<()> {
         "average": labels.iter().map(|l| (l.clone(), cell_json(average(l)))).collect::<serde_json::Map<_, _>>(),
         "provenance": provenance(start.elapsed().as_secs_f64(), json!({
             "iterations": (args.fit == Fit::Official).then_some(args.iterations),
+            "official_fit_seconds": (args.fit == Fit::Official)
+                .then(|| *FIT_SECONDS.lock().unwrap_or_else(std::sync::PoisonError::into_inner)),
             "normalisation": "origin + rotation, no scale",
             "et_fit": "in-sample SVD of each scene's test split (as the reference script)",
         })),

@@ -136,7 +136,8 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) 
         }
     }
     eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
-    let summary = train(&config, &dir.join("run"), &RunOptions { device, ..RunOptions::default() })?;
+    let options = RunOptions { device, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
+    let summary = train(&config, &dir.join("run"), &options)?;
     let trained = load_trained(&dir.join("run/best"), device)?;
     let metrics = trained.test(None)?.mean();
     let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
@@ -151,6 +152,7 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) 
         "jade": metrics.jade, "jfde": metrics.jfde,
         "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
         "wall_s": wall_s,
+        "invocations": record["invocations"],
         "config": serde_json::to_value(&config)?,
         "provenance": provenance(wall_s, json!({})),
     });

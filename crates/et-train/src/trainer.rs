@@ -39,11 +39,14 @@ pub struct RunOptions {
     pub progress: bool,
     /// Where to train (CPU unless a CUDA libtorch and a GPU are there; see [`device`]).
     pub device: Device,
+    /// Who runs this invocation (commit, command…), appended with the first epoch it trains to
+    /// the run's `invocations`, so a resumed run says which code trained which epochs.
+    pub provenance: Value,
 }
 
 impl Default for RunOptions {
     fn default() -> Self {
-        Self { scene_limit: None, stop_after: None, progress: false, device: Device::Cpu }
+        Self { scene_limit: None, stop_after: None, progress: false, device: Device::Cpu, provenance: Value::Null }
     }
 }
 
@@ -229,6 +232,13 @@ fn run_epochs(
 ) -> Result<TrainSummary> {
     let start_epoch = record["epochs_done"].as_u64().unwrap_or(0) as usize;
     let mut best = record["best_val"].as_f64().unwrap_or(f64::INFINITY);
+    if !record["invocations"].is_array() {
+        record["invocations"] = json!([]);
+    }
+    if start_epoch < config.num_epochs {
+        let invocation = json!({"first_epoch": start_epoch, "by": options.provenance});
+        record["invocations"].as_array_mut().expect("a list").push(invocation);
+    }
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
     let bar = progress_bar(options.progress, config.num_epochs, start_epoch);
     let mut train_seconds = 0.0;
