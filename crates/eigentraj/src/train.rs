@@ -80,6 +80,11 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         stop_after: args.stop_after,
         progress: true,
         device: args.device.get()?,
+        provenance: json!({
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "eigentraj": env!("CARGO_PKG_VERSION"),
+            "date_unix_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+        }),
     };
     let summary = train(&config, &args.dir, &options)?;
     println!(
