@@ -32,7 +32,9 @@ pub fn record_start() {
                 .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         };
         let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
-        let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+        // Result files written by running jobs do not make the code dirty.
+        let dirty = git(&["status", "--porcelain", "--untracked-files=no", "--", ".", ":!results"])
+            .is_some_and(|s| !s.is_empty());
         Start { commit: if dirty { format!("{commit}-dirty") } else { commit }, date: now() }
     });
 }
