@@ -110,14 +110,7 @@ impl SocialStgcnn {
     pub fn forward(&self, v: &Tensor, a: &Tensor, train: bool) -> Tensor {
         let StgcnnConfig { out_channels, seq_len, pred_len, graph, .. } = self.config;
         let n = v.size()[3];
-        let g = self.gcn.forward(v);
-        let g = match graph {
-            GraphConv::PerStep => Tensor::einsum("nctv,tvw->nctw", &[&g, a], None::<i64>),
-            GraphConv::AllKernels => {
-                let g = g.view([1, seq_len, out_channels, seq_len, n]);
-                Tensor::einsum("nkctv,kvw->nctw", &[&g, a], None::<i64>)
-            }
-        };
+        let g = graph_conv(&self.gcn.forward(v), a, graph, out_channels);
         let t = self.tcn_bn_in.forward_t(&g, train);
         let t = self.tcn_conv.forward(&self.tcn_prelu.forward(&t));
         let t = self.tcn_bn_out.forward_t(&t, train);
@@ -130,6 +123,26 @@ impl SocialStgcnn {
             x = prelu.forward(&layer.forward(&x)) + x;
         }
         self.txp_out.forward(&x).view([1, out_channels, pred_len, n])
+    }
+}
+
+/// The graph convolution after the 1×1 convolution, as one matrix product (cheaper to
+/// differentiate than the equivalent einsum, which the tests compare it with).
+///
+/// # Shapes
+/// `g`: `(1, C·T, T, N)` (all kernels) or `(1, C, T, N)` (per step), `a`: `(T, N, N)` → `(1, C, T, N)`.
+fn graph_conv(g: &Tensor, a: &Tensor, graph: GraphConv, channels: i64) -> Tensor {
+    let (t, n) = (a.size()[0], a.size()[1]);
+    match graph {
+        // y[c, t, w] = Σ_v x[c, t, v] · A[t, v, w]
+        GraphConv::PerStep => g.squeeze_dim(0).permute([1, 0, 2]).bmm(a).permute([1, 0, 2]).unsqueeze(0),
+        // y[c, t, w] = Σ_k Σ_v x[k, c, t, v] · A[k, v, w]
+        GraphConv::AllKernels => g
+            .view([t, channels, t, n])
+            .permute([1, 2, 0, 3])
+            .reshape([channels * t, t * n])
+            .mm(&a.reshape([t * n, n]))
+            .view([1, channels, t, n]),
     }
 }
 
@@ -148,4 +161,21 @@ pub fn normalized_laplacian(features: &Tensor) -> Tensor {
     let a_hat = inverse + &eye;
     let d = a_hat.sum_dim_intlist(&[2i64][..], false, Kind::Float).pow_tensor_scalar(-0.5);
     eye - d.unsqueeze(2) * a_hat * d.unsqueeze(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn graph_conv_equals_the_einsum_of_the_original() {
+        let (c, t, n) = (5, 8, 4);
+        let a = Tensor::randn([t, n, n], (Kind::Float, tch::Device::Cpu));
+        let per_step = Tensor::randn([1, c, t, n], (Kind::Float, tch::Device::Cpu));
+        let expected = Tensor::einsum("nctv,tvw->nctw", &[&per_step, &a], None::<i64>);
+        assert!(graph_conv(&per_step, &a, GraphConv::PerStep, c).allclose(&expected, 1e-5, 1e-5, false));
+        let all = Tensor::randn([1, c * t, t, n], (Kind::Float, tch::Device::Cpu));
+        let expected = Tensor::einsum("nkctv,kvw->nctw", &[&all.view([1, t, c, t, n]), &a], None::<i64>);
+        assert!(graph_conv(&all, &a, GraphConv::AllKernels, c).allclose(&expected, 1e-5, 1e-5, false));
+    }
 }
