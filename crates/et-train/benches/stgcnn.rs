@@ -1,13 +1,17 @@
 //! Milliseconds per training scene (forward, backward and the amortised optimizer step) and per
-//! inference scene of ET-STGCNN on eth's training scenes. The speed target (≤ 4 s per eth epoch of
-//! 2,785 scenes, i.e. ≤ 1.44 ms per training scene) is read off the first number.
+//! inference scene of ET-STGCNN and of the Euclidean Social-STGCNN on eth's first training scenes.
+//! The speed target (≤ 4 s per eth epoch of 2,785 scenes, i.e. ≤ 1.44 ms per training scene) is
+//! read off "et-stgcnn per scene/train".
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use et_anchors::AnchorParams;
 use et_data::Split;
 use et_model::EtState;
-use et_train::{AdamW, TrainConfig, build_model, load_split, prepare_scenes, train_epoch};
+use et_train::{
+    AdamW, EuclideanScene, Optimizer, Sgd, TrainConfig, build_model, euclidean_accumulate, load_split, prepare_scenes,
+    train_epoch,
+};
 use tch::nn::VarStore;
 
 const SCENES: usize = 256;
@@ -40,6 +44,39 @@ fn stgcnn(c: &mut Criterion) {
     });
     group.bench_function("inference", |b| {
         b.iter(|| tch::no_grad(|| batches.iter().map(|s| model.forward(s, false).futures.size()[1]).sum::<i64>()))
+    });
+    group.finish();
+
+    let vars = VarStore::new(tch::Device::Cpu);
+    let net = et_stgcnn::EuclideanStgcnn::new(&vars.root(), 8, 12);
+    let scenes: Vec<EuclideanScene> = train.scenes.iter().map(|s| EuclideanScene::new(s, tch::Device::Cpu)).collect();
+    let refs: Vec<&EuclideanScene> = scenes.iter().collect();
+    let mut sgd = Sgd::new(vars.variables().into_iter().collect());
+    let mut group = c.benchmark_group("euclidean-stgcnn per scene");
+    group.throughput(Throughput::Elements(SCENES as u64));
+    group.sample_size(20);
+    group.bench_function("train", |b| {
+        b.iter(|| {
+            euclidean_accumulate(&net, 128, &refs, true, |loss| {
+                sgd.zero_grad();
+                loss.backward();
+                sgd.step(0.01);
+            })
+        })
+    });
+    group.bench_function("inference (network and 20 samples)", |b| {
+        b.iter(|| {
+            tch::no_grad(|| {
+                scenes
+                    .iter()
+                    .map(|s| {
+                        let params = net.forward(s.rel_obs(), s.adjacency(), false);
+                        let last = tch::Tensor::zeros([params.size()[1], 2], (tch::Kind::Float, tch::Device::Cpu));
+                        et_stgcnn::EuclideanStgcnn::sample_paths(&params, &last, 20).size()[0]
+                    })
+                    .sum::<i64>()
+            })
+        })
     });
     group.finish();
 }

@@ -12,6 +12,6 @@ pub use config::{Space, TrainConfig};
 pub use error::{Error, Result};
 pub use optim::{AdamW, Optimizer, Sgd};
 pub use trainer::{
-    RunOptions, TrainSummary, Trained, build_model, device, load_split, load_trained, metrics_json, prepare_scenes,
-    train, train_epoch,
+    EuclideanScene, RunOptions, TrainSummary, Trained, build_model, device, euclidean_accumulate, load_split,
+    load_trained, metrics_json, prepare_scenes, train, train_epoch,
 };

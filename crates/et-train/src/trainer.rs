@@ -285,7 +285,7 @@ fn run_epochs(
 }
 
 /// One scene in the Euclidean baseline's terms: displacements and their graph.
-struct EuclideanScene {
+pub struct EuclideanScene {
     /// `(T_obs, N, 2)`; the first observed displacement is 0, as in the original loader.
     rel_obs: Tensor,
     /// `(T_obs, N, N)`.
@@ -295,7 +295,18 @@ struct EuclideanScene {
 }
 
 impl EuclideanScene {
-    fn new(scene: &Scene, device: Device) -> Self {
+    /// Observed displacements, `(T_obs, N, 2)`.
+    pub fn rel_obs(&self) -> &Tensor {
+        &self.rel_obs
+    }
+
+    /// Their graph, `(T_obs, N, N)`.
+    pub fn adjacency(&self) -> &Tensor {
+        &self.adjacency
+    }
+
+    /// Converts a scene (once; reused every epoch).
+    pub fn new(scene: &Scene, device: Device) -> Self {
         let (rel_obs, rel_fut) = displacements(scene.obs.view(), Some(scene.fut.view()));
         let rel_obs = rel_obs.to_device(device);
         let adjacency = EuclideanStgcnn::adjacency(&rel_obs);
@@ -336,7 +347,7 @@ struct EuclideanLearner {
 /// b's loss is added unless b is a multiple of `batch` or the last scene; at those scenes the
 /// sum / `batch` is one group (so each step sees 127 of 128 scene losses), handed to `step`.
 /// Returns the mean group loss.
-fn accumulate(
+pub fn euclidean_accumulate(
     net: &EuclideanStgcnn,
     batch: usize,
     scenes: &[&EuclideanScene],
@@ -373,7 +384,7 @@ impl Learner for EuclideanLearner {
             .expect("int64 permutation");
         let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i as usize]).collect();
         let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
-        accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
+        euclidean_accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
             optimizer.zero_grad();
             group.backward();
             if let Some(max_norm) = clip {
@@ -387,7 +398,7 @@ impl Learner for EuclideanLearner {
     fn validate(&self) -> f64 {
         let scenes: Vec<&EuclideanScene> = self.val.iter().collect();
         tch::no_grad(|| {
-            let (mean, groups) = accumulate(&self.net, self.config.batch_size, &scenes, false, |_| {});
+            let (mean, groups) = euclidean_accumulate(&self.net, self.config.batch_size, &scenes, false, |_| {});
             // The original divides the summed group means by the number of scenes.
             mean * groups as f64 / scenes.len().max(1) as f64
         })
