@@ -226,6 +226,28 @@ fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
         }
     }
     md += &format!("\n{} of {} cells finished.\n", finished.len(), cells.len());
+    if !finished.is_empty() {
+        md +=
+            "\n| cell | epochs | best epoch | s per training epoch | wall (h) | commit |\n|---|---|---|---|---|---|\n";
+        let mut hours = 0.0;
+        for c in &finished {
+            let wall = c["wall_s"].as_f64().unwrap_or(0.0) / 3600.0;
+            hours += wall;
+            md += &format!(
+                "| {}-{}-{}-s{} | {} | {} | {:.2} | {:.2} | {} |\n",
+                c["backbone"].as_str().unwrap_or(""),
+                c["space"].as_str().unwrap_or(""),
+                c["dataset"].as_str().unwrap_or(""),
+                c["seed"],
+                c["epochs"],
+                c["best_epoch"],
+                c["train_seconds_per_epoch"].as_f64().unwrap_or(0.0),
+                wall,
+                c["commit"].as_str().unwrap_or("").get(..10).unwrap_or(""),
+            );
+        }
+        md += &format!("\nCPU time of the finished cells: {hours:.2} h (one thread each).\n");
+    }
     println!("{md}");
     let value = json!({"cells": finished, "provenance": provenance(0.0, json!({}))});
     write_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
