@@ -3,6 +3,27 @@
 //!
 //! This crate is the one seam between ndarray (descriptor, anchors, metrics) and libtorch: a batch
 //! is converted once by [`EigenTrajectory::prepare`] and can then be run every epoch.
+//!
+//! (Compiled, not run, by `cargo test`: doctest binaries live outside the rpath that finds
+//! libtorch; the crate's tests run the same calls.)
+//!
+//! ```no_run,standalone_crate
+//! use et_anchors::AnchorParams;
+//! use et_data::{Dataset, SequenceConfig, Split, default_data_root};
+//! use et_model::{EigenTrajectory, EtState};
+//! use tch::{Device, nn::VarStore};
+//!
+//! let config = SequenceConfig::default();
+//! let (obs, fut) = Dataset::Zara1.load_stacked(&default_data_root(), &[Split::Train, Split::Val], &config)?;
+//! let state = EtState::fit(obs.view(), fut.view(), 6, Dataset::Zara1.static_dist(), &AnchorParams::new(20))?;
+//! let vs = VarStore::new(Device::Cpu);
+//! let model = EigenTrajectory { state, backbone: Box::new(et_stgcnn::EtStgcnn::new(&vs.root(), 6, 20)), device: Device::Cpu };
+//! let scene = &Dataset::Zara1.load(&default_data_root(), Split::Test, &config)?.scenes[0];
+//! let batch = model.prepare(scene.obs.view(), Some(scene.fut.view()), vec![scene.num_peds() as i64])?;
+//! let loss = model.training_loss(&batch, false).expect("futures given");
+//! println!("untrained loss {}", loss.total.double_value(&[]));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};

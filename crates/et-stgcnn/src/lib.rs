@@ -11,6 +11,21 @@
 //!   over the (sample channel × pedestrian) plane and pedestrian order matters;
 //! - only 3 of the 4 TXP-CNN residual layers run (the unused fourth is not built);
 //! - the Euclidean graph comes from displacement vectors, so the first graph is empty.
+//!
+//! (Compiled, not run, by `cargo test`: doctest binaries live outside the rpath that finds
+//! libtorch; the crate's tests run the same calls.)
+//!
+//! ```no_run,standalone_crate
+//! use et_backbone::{Backbone, EtInput};
+//! use et_stgcnn::EtStgcnn;
+//! use tch::{Device, Kind, Tensor, nn::VarStore};
+//!
+//! let vs = VarStore::new(Device::Cpu);
+//! let stgcnn = EtStgcnn::new(&vs.root(), 6, 20);
+//! let x = Tensor::randn([8, 4], (Kind::Float, Device::Cpu)); // 6 coefficients + 2 origin rows, 4 pedestrians
+//! let input = EtInput { prepared: stgcnn.prepare(&x), x, scene_sizes: vec![4] };
+//! assert_eq!(stgcnn.forward(&input, false).size(), [6, 4, 20]);
+//! ```
 
 mod network;
 

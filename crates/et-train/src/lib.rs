@@ -1,5 +1,18 @@
 //! Training and evaluation of EigenTrajectory models on libtorch (CPU by default): the reference
 //! recipe (§4.2), atomic and resumable checkpoints, and the test pass.
+//!
+//! (Compiled, not run, by `cargo test`: doctest binaries live outside the rpath that finds
+//! libtorch; the crate's tests run the same calls.)
+//!
+//! ```no_run,standalone_crate
+//! use et_train::{RunOptions, TrainConfig, load_trained, train};
+//!
+//! let config = TrainConfig { dataset: "zara1".into(), num_epochs: 2, ..TrainConfig::default() };
+//! let summary = train(&config, "runs/zara1".as_ref(), &RunOptions::default())?; // rerun to resume
+//! let metrics = load_trained("runs/zara1/best".as_ref(), tch::Device::Cpu)?.test(None)?.mean();
+//! println!("{} epochs, test ADE {:.3} FDE {:.3}", summary.epochs, metrics.ade, metrics.fde);
+//! # Ok::<(), et_train::Error>(())
+//! ```
 
 mod checkpoint;
 mod config;
