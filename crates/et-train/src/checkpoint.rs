@@ -120,3 +120,35 @@ pub fn load_weights(dir: &Path, vars: &mut VarStore) -> Result<()> {
 pub fn load_optimizer(dir: &Path) -> Result<Vec<(String, Tensor)>> {
     Ok(Tensor::read_safetensors(dir.join("optimizer.safetensors"))?)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(vars: &VarStore, epoch: u64) -> Snapshot<'_> {
+        Snapshot {
+            vars,
+            optimizer: Some(vec![("step".into(), Tensor::from_slice(&[7i64]))]),
+            state: json!({"epochs_done": epoch}),
+        }
+    }
+
+    #[test]
+    fn a_save_replaces_the_snapshot_and_an_interrupted_one_falls_back_to_the_previous() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("latest");
+        let vars = VarStore::new(tch::Device::Cpu);
+        let _w = vars.root().var("w", &[2], tch::nn::Init::Const(1.5));
+        save(&dir, &snapshot(&vars, 1)).expect("saves");
+        save(&dir, &snapshot(&vars, 2)).expect("saves again");
+        assert_eq!(read_state(&existing(&dir).expect("present")).expect("reads")["epochs_done"], 2);
+        assert!(!PathBuf::from(format!("{}.old", dir.display())).exists(), "the previous snapshot is removed");
+        // A kill between the two renames of `save` leaves only `latest.old`: it is used.
+        std::fs::rename(&dir, format!("{}.old", dir.display())).expect("rename");
+        let fallback = existing(&dir).expect("falls back");
+        assert!(fallback.ends_with("latest.old"));
+        assert_eq!(load_optimizer(&fallback).expect("reads")[0].0, "step");
+        // Nothing at all: no snapshot.
+        assert!(existing(&root.path().join("missing")).is_none());
+    }
+}
