@@ -88,7 +88,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     };
     let summary = train(&config, &args.dir, &options)?;
     println!(
-        "epochs {}{}  best val min-FDE {:.4} (epoch {})  {:.2} s per training epoch",
+        "epochs {}{}  best validation metric {:.4} (epoch {})  {:.2} s per training epoch",
         summary.epochs,
         if summary.finished { " (finished)" } else { " (resumable)" },
         summary.best_val,

@@ -45,8 +45,19 @@ impl Module for PRelu {
     }
 }
 
+/// A convolution with PyTorch's default initialisation: weights and bias uniform in ±1/√fan_in
+/// (`kaiming_uniform_(a = √5)`). tch's own default (ReLU-gain Kaiming, zero bias) draws weights
+/// √6 times wider, which on large scenes drives the Gaussian head's ρ to ±1 and the NLL to NaN.
 fn conv(path: nn::Path, c_in: i64, c_out: i64, kernel: [i64; 2], padding: [i64; 2]) -> nn::Conv2D {
-    nn::conv(path, c_in, c_out, kernel, nn::ConvConfigND { padding, ..Default::default() })
+    let bound = 1.0 / ((c_in * kernel[0] * kernel[1]) as f64).sqrt();
+    let init = nn::Init::Uniform { lo: -bound, up: bound };
+    nn::conv(
+        path,
+        c_in,
+        c_out,
+        kernel,
+        nn::ConvConfigND { padding, ws_init: init, bs_init: init, ..Default::default() },
+    )
 }
 
 /// The network. Parameter paths follow the original module names (`st_gcns.0.gcn.conv`, …).

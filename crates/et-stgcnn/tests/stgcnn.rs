@@ -53,3 +53,30 @@ fn euclidean_stgcnn_outputs_gaussians_and_samples_paths() {
     let paths = EuclideanStgcnn::sample_paths(&params, &last, 20);
     assert_eq!(paths.size(), [20, 3, 12, 2]);
 }
+
+#[test]
+fn convolutions_use_pytorch_default_initialisation() {
+    let vs = VarStore::new(Device::Cpu);
+    let _model = EuclideanStgcnn::new(&vs.root(), 8, 12);
+    let vars = vs.variables();
+    let mut checked = 0;
+    for (name, weight) in &vars {
+        if !name.ends_with(".weight") || weight.dim() != 4 {
+            continue;
+        }
+        let size = weight.size();
+        let bound = 1.0 / ((size[1] * size[2] * size[3]) as f64).sqrt();
+        assert!(weight.abs().max().double_value(&[]) <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
+        // With enough weights the draw reaches most of the range (a ReLU-gain init would exceed it).
+        if weight.numel() >= 100 {
+            assert!(weight.abs().max().double_value(&[]) > 0.8 * bound, "{name} is narrower than PyTorch's");
+        }
+        let bias = &vars[&name.replace(".weight", ".bias")];
+        assert!(
+            bias.abs().max().double_value(&[]) > 0.0 && bias.abs().max().double_value(&[]) <= bound + 1e-6,
+            "{name} bias"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 8, "every convolution was checked");
+}

@@ -20,6 +20,16 @@ pub enum Error {
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// The validation metric became NaN or infinite: the weights are lost, stop rather than train on.
+    #[error(
+        "training diverged at epoch {epoch}: the validation metric is not finite (mean training loss {loss}); the last good snapshot is kept"
+    )]
+    Diverged {
+        /// The epoch (0-based).
+        epoch: usize,
+        /// Its mean training loss.
+        loss: f64,
+    },
     /// A checkpoint file is missing or unreadable.
     #[error("{path}: {message}")]
     Checkpoint {

@@ -251,6 +251,9 @@ fn run_epochs(
         let val_started = Instant::now();
         let val = learner.validate();
         let val_seconds = val_started.elapsed().as_secs_f64();
+        if !val.is_finite() {
+            return Err(Error::Diverged { epoch, loss });
+        }
         let improved = val < best;
         if improved {
             best = val;
