@@ -436,8 +436,9 @@ pub fn train_epoch(
     for (i, batch) in batches.iter().enumerate() {
         let loss = model.training_loss(batch, true).expect("training batches have futures");
         // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
-        if !loss.is_nan() {
-            total += loss.total.double_value(&[]);
+        let value = loss.total.double_value(&[]);
+        if !value.is_nan() {
+            total += value;
             group = Some(match group.take() {
                 Some(sum) => sum + loss.total,
                 None => loss.total,
