@@ -106,7 +106,11 @@ pub fn run(args: &Args) -> Result<()> {
         std::thread::scope(|scope| {
             for _ in 0..args.jobs.max(1) {
                 scope.spawn(|| {
-                    while let Some(cell) = queue.lock().expect("queue").next() {
+                    loop {
+                        // Bound first: a guard in the `while let` scrutinee would live through the
+                        // whole cell and serialise the jobs.
+                        let next = queue.lock().expect("queue").next();
+                        let Some(cell) = next else { break };
                         if let Err(e) = run_cell(&cell, &cells_dir, args.epochs, &args.device) {
                             eprintln!("{}: {e:#}", cell.name());
                             failures.lock().expect("failures").push(cell.name());
