@@ -1,10 +1,8 @@
-//! How a results file was produced, and atomic writes.
+//! How a results file was produced: commit, command, machine, wall time.
 
-use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
 
-use anyhow::{Context, Result};
 use serde_json::{Value, json};
 
 /// The commit and time this process started with: what a long run's results come from, even if
@@ -59,15 +57,4 @@ pub fn provenance(wall_s: f64, extra: Value) -> Value {
         map.extend(more);
     }
     value
-}
-
-/// Writes `contents` to `path` through a temporary file and a rename, so a reader never sees a
-/// half-written file.
-pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = path.with_extension(format!("{}.tmp", std::process::id()));
-    std::fs::write(&tmp, contents).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }

@@ -16,7 +16,8 @@ use et_descriptor::{
 use ndarray::Array3;
 use serde_json::{Value, json};
 
-use crate::provenance::{provenance, write_atomic};
+use crate::provenance::provenance;
+use et_train::write_file_atomic;
 
 /// How the curve descriptors are fitted.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -185,7 +186,7 @@ fn official_cell(
         "obs_mm": cell[0], "pred_mm": cell[1], "iterations": args.iterations,
         "peds": parts[0].0.shape()[0], "provenance": provenance(wall_s, json!({})),
     });
-    write_atomic(&path, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    write_file_atomic(&path, serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(cell)
 }
 
@@ -236,8 +237,8 @@ pub fn run(args: &Args) -> Result<()> {
             "et_fit": "in-sample SVD of each scene's test split (as the reference script)",
         })),
     });
-    write_atomic(&args.out_dir.join(format!("{stem}.json")), serde_json::to_string_pretty(&result)?.as_bytes())?;
-    write_atomic(&args.out_dir.join(format!("{stem}.md")), table.as_bytes())?;
+    write_file_atomic(&args.out_dir.join(format!("{stem}.json")), serde_json::to_string_pretty(&result)?.as_bytes())?;
+    write_file_atomic(&args.out_dir.join(format!("{stem}.md")), table.as_bytes())?;
     eprintln!("wrote {0}/{stem}.json and {0}/{stem}.md", args.out_dir.display());
     Ok(())
 }

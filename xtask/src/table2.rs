@@ -9,7 +9,8 @@ use anyhow::{Context, Result, bail};
 use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
-use crate::provenance::{provenance, write_atomic};
+use crate::provenance::provenance;
+use et_train::write_file_atomic;
 
 /// Options of `cargo xtask reproduce table2`.
 #[derive(clap::Args)]
@@ -163,7 +164,7 @@ fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) 
     let commit = value["provenance"]["commit"].clone();
     let mut value = value;
     value["commit"] = commit;
-    write_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    write_file_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     eprintln!(
         "{}: ADE {:.3} FDE {:.3} TCC {:.3} COL {:.3}",
         cell.name(),
@@ -254,6 +255,6 @@ fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
     }
     println!("{md}");
     let value = json!({"cells": finished, "provenance": provenance(0.0, json!({}))});
-    write_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    write_atomic(&out_dir.join("table2.md"), md.as_bytes())
+    write_file_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    Ok(write_file_atomic(&out_dir.join("table2.md"), md.as_bytes())?)
 }

@@ -129,7 +129,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!("joint ADE / FDE   {:.4} / {:.4}   (one sample chosen per scene)", m.jade, m.jfde);
     println!("ADE of best-FDE   {:.4}   (the sample that minimises FDE)", m.ade_of_best_fde);
     if let Some(out) = &args.json {
-        crate::write_atomic(out, serde_json::to_string_pretty(&report(&metrics))?.as_bytes())?;
+        et_train::write_file_atomic(out, serde_json::to_string_pretty(&report(&metrics))?.as_bytes())?;
     }
     Ok(())
 }

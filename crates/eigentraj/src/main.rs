@@ -60,14 +60,6 @@ impl DataDir {
     }
 }
 
-/// Writes a file through a temporary name and a rename.
-pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> anyhow::Result<()> {
-    use anyhow::Context;
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    std::fs::write(&tmp, contents).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
-}
-
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Evaluate(args) => evaluate::run(&args),

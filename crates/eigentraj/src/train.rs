@@ -49,6 +49,9 @@ pub struct TestArgs {
     /// Also write the metrics (same JSON as `evaluate`).
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Seed of the Euclidean baseline's sampling (default: the training seed).
+    #[arg(long)]
+    sampling_seed: Option<u64>,
     #[command(flatten)]
     device: DeviceArg,
 }
@@ -101,7 +104,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
 /// Runs `test`.
 pub fn run_test(args: &TestArgs) -> Result<()> {
     let trained = load_trained(&args.checkpoint, args.device.get()?)?;
-    let metrics = trained.test(None)?;
+    let metrics = trained.test_with_sampling_seed(None, args.sampling_seed.unwrap_or(trained.config.seed))?;
     let m = metrics.mean();
     println!(
         "ADE {:.4}  FDE {:.4}  TCC {:.4}  COL {:.3} %  ({} pedestrians)",
@@ -112,7 +115,7 @@ pub fn run_test(args: &TestArgs) -> Result<()> {
         metrics.len()
     );
     if let Some(out) = &args.json {
-        crate::write_atomic(out, serde_json::to_string_pretty(&metrics_json(&metrics))?.as_bytes())?;
+        et_train::write_file_atomic(out, serde_json::to_string_pretty(&metrics_json(&metrics))?.as_bytes())?;
     }
     Ok(())
 }
@@ -137,7 +140,7 @@ pub fn run_predict(args: &PredictArgs) -> Result<()> {
     });
     let text = serde_json::to_string_pretty(&value)?;
     match &args.json {
-        Some(out) => crate::write_atomic(out, text.as_bytes()),
+        Some(out) => Ok(et_train::write_file_atomic(out, text.as_bytes())?),
         None => {
             println!("{text}");
             Ok(())

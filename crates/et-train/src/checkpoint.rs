@@ -76,6 +76,17 @@ pub struct Snapshot<'a> {
     pub state: Value,
 }
 
+/// Writes `contents` to `path` through `<path>.tmp-<pid>` and a rename (creating the parent
+/// folder), so a reader, or a run killed at any moment, never sees a half-written file.
+pub fn write_file_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(io(parent))?;
+    }
+    let tmp = PathBuf::from(format!("{}.tmp-{}", path.display(), std::process::id()));
+    std::fs::write(&tmp, contents).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
 /// Writes a snapshot to `dir` atomically (through `dir.tmp-<pid>` and a rename).
 pub fn save(dir: &Path, snapshot: &Snapshot<'_>) -> Result<()> {
     let tmp = PathBuf::from(format!("{}.tmp-{}", dir.display(), std::process::id()));
@@ -150,5 +161,18 @@ mod tests {
         assert_eq!(load_optimizer(&fallback).expect("reads")[0].0, "step");
         // Nothing at all: no snapshot.
         assert!(existing(&root.path().join("missing")).is_none());
+    }
+
+    #[test]
+    fn an_atomic_file_write_creates_its_folder_replaces_the_file_and_leaves_no_temporary() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let path = root.path().join("new/cell.json");
+        write_file_atomic(&path, b"first").expect("writes");
+        write_file_atomic(&path, b"second").expect("replaces");
+        assert_eq!(std::fs::read(&path).expect("reads"), b"second");
+        let names: Vec<_> = std::fs::read_dir(root.path().join("new")).expect("lists").flatten().collect();
+        assert_eq!(names.len(), 1, "only the file itself remains");
+        let error = write_file_atomic(&path.join("under-a-file"), b"x").expect_err("a file is not a folder");
+        assert!(error.to_string().contains("cell.json"), "the error names the path: {error}");
     }
 }

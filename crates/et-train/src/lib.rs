@@ -20,7 +20,7 @@ mod error;
 mod optim;
 mod trainer;
 
-pub use checkpoint::{et_state_from_json, et_state_json};
+pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
 pub use config::{Space, TrainConfig};
 pub use error::{Error, Result};
 pub use optim::{AdamW, Optimizer, Sgd};

@@ -518,8 +518,14 @@ impl Trained {
     /// Test metrics: one scene per forward, every metric per pedestrian. Sampling (Euclidean
     /// baseline) is seeded with the config's seed.
     pub fn test(&self, limit: Option<usize>) -> Result<PedMetrics> {
+        self.test_with_sampling_seed(limit, self.config.seed)
+    }
+
+    /// [`Trained::test`] with another sampling seed, to measure how much the sampled metrics of
+    /// the Euclidean baseline vary (the ET model is deterministic and ignores it).
+    pub fn test_with_sampling_seed(&self, limit: Option<usize>, seed: u64) -> Result<PedMetrics> {
         let test = load_split(&self.config, Split::Test, limit)?;
-        seeded(self.config.seed as i64, || {
+        seeded(seed as i64, || {
             let mut all = PedMetrics::default();
             for scene in &test.scenes {
                 let futures = self.predict(scene.obs.view())?;
