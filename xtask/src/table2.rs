@@ -44,14 +44,27 @@ pub struct Args {
     out_dir: PathBuf,
 }
 
-/// Paper Table 2, STGCNN: (dataset, Euclidean [ADE, FDE, TCC, COL], ET [ADE, FDE, TCC, COL]).
-const PAPER_STGCNN: [(&str, [f64; 4], [f64; 4]); 5] = [
-    ("eth", [0.650, 1.097, 0.510, 1.804], [0.365, 0.582, 0.471, 1.050]),
-    ("hotel", [0.496, 0.858, 0.270, 3.936], [0.147, 0.220, 0.272, 1.700]),
-    ("univ", [0.441, 0.798, 0.637, 9.691], [0.246, 0.427, 0.751, 8.548]),
-    ("zara1", [0.341, 0.532, 0.710, 2.528], [0.217, 0.393, 0.808, 1.396]),
-    ("zara2", [0.305, 0.482, 0.394, 7.150], [0.168, 0.290, 0.645, 6.212]),
+/// One row of the paper's Table 2, STGCNN columns: Euclidean and ET [ADE, FDE, TCC, COL] and the
+/// printed Gain (in %, as printed: it was computed from unrounded FDEs).
+struct PaperRow {
+    scene: &'static str,
+    euclidean: [f64; 4],
+    et: [f64; 4],
+    gain: f64,
+}
+
+const PAPER_STGCNN: [PaperRow; 6] = [
+    PaperRow { scene: "eth", euclidean: [0.650, 1.097, 0.510, 1.804], et: [0.365, 0.582, 0.471, 1.050], gain: 46.9 },
+    PaperRow { scene: "hotel", euclidean: [0.496, 0.858, 0.270, 3.936], et: [0.147, 0.220, 0.272, 1.700], gain: 74.3 },
+    PaperRow { scene: "univ", euclidean: [0.441, 0.798, 0.637, 9.691], et: [0.246, 0.427, 0.751, 8.548], gain: 46.5 },
+    PaperRow { scene: "zara1", euclidean: [0.341, 0.532, 0.710, 2.528], et: [0.217, 0.393, 0.808, 1.396], gain: 26.1 },
+    PaperRow { scene: "zara2", euclidean: [0.305, 0.482, 0.394, 7.150], et: [0.168, 0.290, 0.645, 6.212], gain: 39.7 },
+    PaperRow { scene: "avg", euclidean: [0.447, 0.753, 0.504, 5.022], et: [0.229, 0.383, 0.589, 3.781], gain: 49.2 },
 ];
+
+/// How far our ADE and FDE may be from the paper's (metres): the acceptance bands of the STGCNN
+/// reproduction (ET, Euclidean).
+const TOLERANCE: [(&str, f64); 2] = [("et", 0.02), ("euclidean", 0.05)];
 
 #[derive(Clone)]
 struct Cell {
@@ -196,18 +209,37 @@ fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
         let key = (c["dataset"].as_str().unwrap_or("").to_string(), c["space"].as_str().unwrap_or("").to_string());
         groups.entry(key).or_default().push(c);
     }
+    let scenes: Vec<&str> = PAPER_STGCNN.iter().map(|r| r.scene).filter(|s| *s != "avg").collect();
+    // Mean and std over seeds; "avg" is the mean of the five scenes' means, once all five exist.
     let metric = |ds: &str, space: &str, m: &str| -> Option<(f64, f64, usize)> {
+        if ds == "avg" {
+            let means: Option<Vec<f64>> = scenes
+                .iter()
+                .map(|s| groups.get(&(s.to_string(), space.to_string())))
+                .map(|cs| {
+                    let values: Vec<f64> = cs?.iter().filter_map(|c| c[m].as_f64()).collect();
+                    (!values.is_empty()).then(|| mean_std(&values).0)
+                })
+                .collect();
+            return means.map(|v| (v.iter().sum::<f64>() / v.len() as f64, 0.0, 1));
+        }
         let cs = groups.get(&(ds.to_string(), space.to_string()))?;
         let values: Vec<f64> = cs.iter().filter_map(|c| c[m].as_f64()).collect();
-        let (mean, std) = mean_std(&values);
-        Some((mean, std, values.len()))
+        (!values.is_empty()).then(|| {
+            let (mean, std) = mean_std(&values);
+            (mean, std, values.len())
+        })
     };
     let mut md = String::from(
-        "# Table 2 (STGCNN): ours beside the paper's\n\nEach cell: ours (± std over seeds when several) / paper. Gain = FDE improvement of ET over Euclidean.\n\n\
-         | scene | space | ADE | FDE | TCC | COL | Gain |\n|---|---|---|---|---|---|---|\n",
+        "# Table 2 (STGCNN): ours beside the paper's\n\nEach cell: ours (± std over seeds when several) / paper. \
+         Gain = FDE improvement of ET over Euclidean. Δ = ours − paper for ADE and FDE; ✓ within the \
+         acceptance band (±0.02 m in ET space, ±0.05 m in Euclidean space). AVG = mean of the five \
+         scenes, shown once all five are finished.\n\n\
+         | scene | space | ADE | FDE | TCC | COL | Gain | Δ ADE, Δ FDE |\n|---|---|---|---|---|---|---|---|\n",
     );
-    for (ds, eucl, et) in PAPER_STGCNN {
-        for (space, paper) in [("euclidean", eucl), ("et", et)] {
+    for row in &PAPER_STGCNN {
+        let ds = row.scene;
+        for (space, paper) in [("euclidean", row.euclidean), ("et", row.et)] {
             let mut line = format!("| {} | {space} |", ds.to_uppercase());
             for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
                 line += &match metric(ds, space, m) {
@@ -216,15 +248,22 @@ fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
                     None => format!(" — / {:.3} |", paper[i]),
                 };
             }
-            let gain = |f_e: f64, f_et: f64| 100.0 * (f_e - f_et) / f_e;
             line += &if space == "et" {
-                let paper_gain = gain(eucl[1], et[1]);
                 match (metric(ds, "euclidean", "fde"), metric(ds, "et", "fde")) {
-                    (Some(e), Some(t)) => format!(" {:.1}% / {paper_gain:.1}% |", gain(e.0, t.0)),
-                    _ => format!(" — / {paper_gain:.1}% |"),
+                    (Some(e), Some(t)) => format!(" {:.1}% / {:.1}% |", 100.0 * (e.0 - t.0) / e.0, row.gain),
+                    _ => format!(" — / {:.1}% |", row.gain),
                 }
             } else {
                 " |".to_string()
+            };
+            let band = TOLERANCE.iter().find(|(s, _)| *s == space).map_or(0.0, |(_, b)| *b);
+            line += &match (metric(ds, space, "ade"), metric(ds, space, "fde")) {
+                (Some(a), Some(f)) => {
+                    let (da, df) = (a.0 - paper[0], f.0 - paper[1]);
+                    let mark = |d: f64| if d.abs() <= band { "✓" } else { "✗" };
+                    format!(" {da:+.3} {}, {df:+.3} {} |", mark(da), mark(df))
+                }
+                _ => " |".to_string(),
             };
             md += &line;
             md += "\n";
