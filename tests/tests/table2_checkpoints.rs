@@ -20,25 +20,27 @@ fn cell(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/cells").join(name)
 }
 
-/// (ADE, FDE) recorded in the cell, and (ADE, FDE) of its checkpoint tested now.
-fn recorded_and_retested(name: &str) -> ([f64; 2], [f64; 2]) {
+/// Tests the cell's checkpoint now, asserts that it gives the ADE/FDE its `cell.json` recorded,
+/// and returns them.
+fn retest_matches_record(name: &str) -> [f64; 2] {
     let dir = cell(name);
     let text = std::fs::read_to_string(dir.join("cell.json")).expect("the cell is committed");
     let record: Value = serde_json::from_str(&text).expect("cell.json is JSON");
     let recorded = [record["ade"].as_f64().expect("ade"), record["fde"].as_f64().expect("fde")];
     let trained = et_train::load_trained(&dir.join("run/best"), tch::Device::Cpu).expect("checkpoint loads");
     let metrics = trained.test(None).expect("test pass").mean();
-    (recorded, [metrics.ade, metrics.fde])
+    let now = [metrics.ade, metrics.fde];
+    for (i, what) in ["ADE", "FDE"].iter().enumerate() {
+        assert!((now[i] - recorded[i]).abs() < 1e-4, "{name} {what}: recorded {} but now {}", recorded[i], now[i]);
+    }
+    now
 }
 
 #[test]
 fn et_stgcnn_checkpoints_reproduce_their_metrics_within_the_papers_band() {
     for (scene, ade, fde) in PAPER_ET_STGCNN {
         let name = format!("stgcnn-et-{scene}-s0");
-        let (recorded, now) = recorded_and_retested(&name);
-        for (i, what) in ["ADE", "FDE"].iter().enumerate() {
-            assert!((now[i] - recorded[i]).abs() < 1e-4, "{name} {what}: recorded {} but now {}", recorded[i], now[i]);
-        }
+        let now = retest_matches_record(&name);
         assert!((now[0] - ade).abs() <= 0.02 && (now[1] - fde).abs() <= 0.02, "{name}: {now:?} vs paper {ade}/{fde}");
     }
 }
@@ -46,10 +48,6 @@ fn et_stgcnn_checkpoints_reproduce_their_metrics_within_the_papers_band() {
 #[test]
 fn euclidean_stgcnn_checkpoints_reproduce_their_sampled_metrics() {
     for scene in ["eth", "zara1"] {
-        let name = format!("stgcnn-euclidean-{scene}-s0");
-        let (recorded, now) = recorded_and_retested(&name);
-        for (i, what) in ["ADE", "FDE"].iter().enumerate() {
-            assert!((now[i] - recorded[i]).abs() < 1e-4, "{name} {what}: recorded {} but now {}", recorded[i], now[i]);
-        }
+        retest_matches_record(&format!("stgcnn-euclidean-{scene}-s0"));
     }
 }

@@ -62,9 +62,11 @@ const PAPER_STGCNN: [PaperRow; 6] = [
     PaperRow { scene: "avg", euclidean: [0.447, 0.753, 0.504, 5.022], et: [0.229, 0.383, 0.589, 3.781], gain: 49.2 },
 ];
 
-/// How far our ADE and FDE may be from the paper's (metres): the acceptance bands of the STGCNN
-/// reproduction (ET, Euclidean).
-const TOLERANCE: [(&str, f64); 2] = [("et", 0.02), ("euclidean", 0.05)];
+/// How far our ADE and FDE may be from the paper's (metres): the acceptance band of the STGCNN
+/// reproduction in each space.
+fn tolerance(space: &str) -> f64 {
+    if space == "et" { 0.02 } else { 0.05 }
+}
 
 #[derive(Clone)]
 struct Cell {
@@ -256,7 +258,7 @@ fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
             } else {
                 " |".to_string()
             };
-            let band = TOLERANCE.iter().find(|(s, _)| *s == space).map_or(0.0, |(_, b)| *b);
+            let band = tolerance(space);
             line += &match (metric(ds, space, "ade"), metric(ds, space, "fde")) {
                 (Some(a), Some(f)) => {
                     let (da, df) = (a.0 - paper[0], f.0 - paper[1]);
