@@ -22,6 +22,10 @@ pub struct TrainArgs {
     /// Use only the first N scenes of train and val (quick checks).
     #[arg(long)]
     scene_limit: Option<usize>,
+    /// Also keep every epoch's weights under `<dir>/epochs/NNN` (analysis only; selection is
+    /// unchanged).
+    #[arg(long)]
+    keep_epochs: bool,
     #[command(flatten)]
     device: DeviceArg,
 }
@@ -82,6 +86,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         scene_limit: args.scene_limit,
         stop_after: args.stop_after,
         progress: true,
+        keep_epochs: args.keep_epochs,
         device: args.device.get()?,
         provenance: json!({
             "command": std::env::args().collect::<Vec<_>>().join(" "),

@@ -43,6 +43,24 @@ pub struct EtInput {
     pub scene_sizes: Vec<i64>,
 }
 
+impl EtInput {
+    /// The reference's `scene_mask`: true for pairs of pedestrians in the same scene, so that a
+    /// backbone can keep interactions within scenes of a collated batch.
+    ///
+    /// # Shapes
+    /// → `(N, N)`, bool, block-diagonal.
+    pub fn scene_mask(&self) -> Tensor {
+        let scene_of: Vec<i64> = self
+            .scene_sizes
+            .iter()
+            .enumerate()
+            .flat_map(|(scene, &n)| std::iter::repeat_n(scene as i64, n as usize))
+            .collect();
+        let scene_of = Tensor::from_slice(&scene_of).to_device(self.x.device());
+        scene_of.unsqueeze(1).eq_tensor(&scene_of.unsqueeze(0))
+    }
+}
+
 /// An ET-space backbone.
 pub trait Backbone {
     /// Short name used in configs and result files (`stgcnn`, …).
@@ -63,4 +81,22 @@ pub trait Backbone {
     /// # Shapes
     /// → `(k, N, S)`.
     fn forward(&self, input: &EtInput, train: bool) -> Tensor;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_scene_mask_is_block_diagonal_over_the_scenes() {
+        let x = Tensor::zeros([8, 5], (tch::Kind::Float, tch::Device::Cpu));
+        let input = EtInput { x, prepared: Vec::new(), scene_sizes: vec![2, 1, 2] };
+        let mask: Vec<Vec<bool>> = (0..5).map(|i| Vec::try_from(input.scene_mask().get(i)).expect("bools")).collect();
+        let scene = [0, 0, 1, 2, 2];
+        for i in 0..5 {
+            for j in 0..5 {
+                assert_eq!(mask[i][j], scene[i] == scene[j], "({i}, {j})");
+            }
+        }
+    }
 }

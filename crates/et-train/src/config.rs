@@ -14,8 +14,21 @@ pub enum Space {
     Euclidean,
 }
 
+/// How training scenes are grouped into optimizer steps (reference §1.4, §4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Batching {
+    /// One scene per forward, in fixed order; the losses of `batch_size` scenes are summed,
+    /// divided by `batch_size` and give one step (STGCNN, SGCN, Implicit).
+    Sequenced,
+    /// Whole scenes, freshly permuted every epoch, concatenated until a batch holds at least
+    /// `batch_size` pedestrians; one forward and one step per batch; the partial last training
+    /// batch is dropped (PECNet, AgentFormer, LB-EBM).
+    Collated,
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
-/// `space` and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
+/// `space`, `batching` and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -71,6 +84,9 @@ pub struct TrainConfig {
     pub space: Space,
     /// The data folder (default: the workspace's `data/`).
     pub data_dir: Option<String>,
+    /// The batching regime of ET-space training; unset takes the backbone's (reference §4.2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batching: Option<Batching>,
 }
 
 impl Default for TrainConfig {
@@ -102,6 +118,7 @@ impl Default for TrainConfig {
             seed: 0,
             space: Space::Et,
             data_dir: None,
+            batching: None,
         }
     }
 }
@@ -150,7 +167,18 @@ impl TrainConfig {
         if !(self.lr > 0.0 && self.weight_decay >= 0.0 && self.clip_grad.is_none_or(|c| c > 0.0)) {
             return bad("lr must be positive, weight_decay non-negative, clip_grad positive".into());
         }
+        if self.space == Space::Euclidean && self.batching.is_some() {
+            return bad(
+                "batching applies to ET-space training; the Euclidean baseline keeps its original recipe".into()
+            );
+        }
         Ok(self)
+    }
+
+    /// The batching regime: the configured one, or the backbone's (STGCNN, the one implemented
+    /// so far, is sequenced in the reference).
+    pub fn batching(&self) -> Batching {
+        self.batching.unwrap_or(Batching::Sequenced)
     }
 
     /// The dataset.
@@ -166,5 +194,36 @@ impl TrainConfig {
     /// Learning rate of an epoch under the step schedule.
     pub fn lr_at(&self, epoch: usize) -> f64 {
         if self.lr_schd { self.lr * self.lr_schd_gamma.powi((epoch / self.lr_schd_step) as i32) } else { self.lr }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batching_defaults_to_the_backbones_regime_and_can_be_chosen() {
+        let default = TrainConfig::from_json(r#"{"dataset": "zara1"}"#, "default.json").expect("valid");
+        assert_eq!(default.batching(), Batching::Sequenced);
+        let collated =
+            TrainConfig::from_json(r#"{"dataset": "zara1", "batching": "collated"}"#, "collated.json").expect("valid");
+        assert_eq!(collated.batching(), Batching::Collated);
+        let error = TrainConfig::from_json(r#"{"batching": "shuffled"}"#, "bad.json").expect_err("unknown regime");
+        assert!(error.to_string().contains("bad.json") && error.to_string().contains("shuffled"), "{error}");
+    }
+
+    #[test]
+    fn an_unset_regime_is_not_written_so_earlier_configs_stay_byte_identical() {
+        let written = serde_json::to_value(TrainConfig::default()).expect("serialises");
+        assert!(written.get("batching").is_none());
+        let chosen = TrainConfig { batching: Some(Batching::Collated), ..TrainConfig::default() };
+        assert_eq!(serde_json::to_value(chosen).expect("serialises")["batching"], "collated");
+    }
+
+    #[test]
+    fn the_euclidean_baseline_refuses_a_batching_regime() {
+        let config = TrainConfig { batching: Some(Batching::Sequenced), ..TrainConfig::euclidean_stgcnn("eth") };
+        let error = config.validated().expect_err("euclidean has its own recipe");
+        assert!(error.to_string().contains("batching"), "{error}");
     }
 }

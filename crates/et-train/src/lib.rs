@@ -21,10 +21,10 @@ mod optim;
 mod trainer;
 
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
-pub use config::{Space, TrainConfig};
+pub use config::{Batching, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use optim::{AdamW, Optimizer, Sgd};
 pub use trainer::{
     EuclideanScene, RunOptions, TrainSummary, Trained, build_model, device, euclidean_accumulate, load_split,
-    load_trained, metrics_json, prepare_scenes, train, train_epoch,
+    load_trained, metrics_json, prepare_collated, prepare_scenes, train, train_collated_epoch, train_epoch,
 };

@@ -1,11 +1,11 @@
-//! The sequenced trainer of the reference (§4.2) for ET-space models, with resumable checkpoints,
-//! and the test pass.
+//! The trainers of the reference (§4.2) for ET-space models, sequenced and collated, and the
+//! Euclidean baseline's; resumable checkpoints; the test pass.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use et_anchors::AnchorParams;
-use et_data::{Scene, SequenceConfig, Split, SplitData};
+use et_data::{Collated, Scene, SequenceConfig, Split, SplitData, collated_batches};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
 use et_stgcnn::{EtStgcnn, EuclideanStgcnn};
@@ -15,7 +15,7 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
-use crate::config::{Space, TrainConfig};
+use crate::config::{Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::optim::{AdamW, Optimizer, Sgd};
 
@@ -28,6 +28,15 @@ fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
     f()
 }
 
+/// A fresh permutation of `n` items for one training epoch, drawn from libtorch's generator
+/// seeded by (seed, epoch): shuffled every epoch like the originals, and the same after a resume.
+fn epoch_permutation(seed: u64, epoch: usize, n: usize) -> Vec<usize> {
+    let seed = (seed as i64).wrapping_mul(1_000_003).wrapping_add(epoch as i64);
+    let order: Vec<i64> =
+        seeded(seed, || Tensor::randperm(n as i64, (Kind::Int64, Device::Cpu))).try_into().expect("int64 permutation");
+    order.into_iter().map(|i| i as usize).collect()
+}
+
 /// Options that do not change what is learned.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -37,6 +46,9 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Also keep the weights of every epoch, as `dir/epochs/NNN` (for studying how test metrics
+    /// move between epochs; they are never used for selection).
+    pub keep_epochs: bool,
     /// Where to train (CPU unless a CUDA libtorch and a GPU are there; see [`device`]).
     pub device: Device,
     /// Who runs this invocation (commit, command…), appended with the first epoch it trains to
@@ -46,7 +58,14 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        Self { scene_limit: None, stop_after: None, progress: false, device: Device::Cpu, provenance: Value::Null }
+        Self {
+            scene_limit: None,
+            stop_after: None,
+            progress: false,
+            keep_epochs: false,
+            device: Device::Cpu,
+            provenance: Value::Null,
+        }
     }
 }
 
@@ -90,11 +109,18 @@ pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> R
     Ok(data)
 }
 
-/// The model a config describes, with its weights in `vars`.
+/// The model a config describes, with its weights in `vars`, initialised from the config's seed
+/// (under the process-wide generator lock, so concurrent runs cannot disturb each other).
 pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> EigenTrajectory {
     let device = vars.device();
-    let backbone = EtStgcnn::new(&vars.root(), config.k as i64, config.num_samples as i64);
+    let backbone =
+        seeded(config.seed as i64, || EtStgcnn::new(&vars.root(), config.k as i64, config.num_samples as i64));
     EigenTrajectory { state, backbone: Box::new(backbone), device }
+}
+
+/// The Euclidean baseline a config describes, initialised like [`build_model`].
+fn build_euclidean(config: &TrainConfig, vars: &VarStore) -> EuclideanStgcnn {
+    seeded(config.seed as i64, || EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64))
 }
 
 /// One prepared batch per scene (the sequenced regime).
@@ -102,6 +128,24 @@ pub fn prepare_scenes(model: &EigenTrajectory, scenes: &[Scene], with_future: bo
     scenes
         .iter()
         .map(|s| Ok(model.prepare(s.obs.view(), with_future.then(|| s.fut.view()), vec![s.num_peds() as i64])?))
+        .collect()
+}
+
+/// One prepared batch per group of scenes (the collated regime): each group's scenes are
+/// concatenated, and its origins are centred over all of its pedestrians.
+pub fn prepare_collated(
+    model: &EigenTrajectory,
+    scenes: &[Scene],
+    groups: &[Vec<usize>],
+    with_future: bool,
+) -> Result<Vec<PreparedBatch>> {
+    groups
+        .iter()
+        .map(|group| {
+            let batch = Collated::new(&group.iter().map(|&i| &scenes[i]).collect::<Vec<_>>());
+            let sizes = batch.scene_sizes.iter().map(|&n| n as i64).collect();
+            Ok(model.prepare(batch.obs.view(), with_future.then(|| batch.fut.view()), sizes)?)
+        })
         .collect()
 }
 
@@ -120,8 +164,8 @@ fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> f64 {
 
 /// A model with its data and optimizer, as the epoch loop sees it.
 trait Learner {
-    /// One training epoch; returns the mean scene loss.
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> f64;
+    /// One training epoch.
+    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss>;
     /// The selection metric on the validation scenes (lower is better).
     fn validate(&self) -> f64;
     /// The weights.
@@ -132,18 +176,48 @@ trait Learner {
     fn extra_state(&self) -> Value;
 }
 
+/// What a training epoch reports.
+struct EpochLoss {
+    /// Mean loss per forward (scene or batch); for display only, as in the reference.
+    mean: f64,
+    /// Optimizer steps taken.
+    steps: usize,
+}
+
+/// The training data of an ET learner, in the form its regime consumes.
+enum EtTrainData {
+    /// One prepared batch per scene, in fixed order, reused every epoch.
+    Sequenced(Vec<PreparedBatch>),
+    /// The scenes, regrouped into batches of a fresh permutation every epoch.
+    Collated(Vec<Scene>),
+}
+
 struct EtLearner {
     model: EigenTrajectory,
     vars: VarStore,
     optimizer: AdamW,
     config: TrainConfig,
-    train: Vec<PreparedBatch>,
+    train: EtTrainData,
     val: Vec<PreparedBatch>,
 }
 
 impl Learner for EtLearner {
-    fn train_epoch(&mut self, _epoch: usize, lr: f64) -> f64 {
-        train_epoch(&self.model, &mut self.optimizer, &self.train, &self.config, lr)
+    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
+        match &self.train {
+            EtTrainData::Sequenced(batches) => Ok(EpochLoss {
+                mean: train_epoch(&self.model, &mut self.optimizer, batches, &self.config, lr),
+                steps: batches.len().div_ceil(self.config.batch_size),
+            }),
+            EtTrainData::Collated(scenes) => {
+                let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
+                let order = epoch_permutation(self.config.seed, epoch, scenes.len());
+                let groups = collated_batches(&sizes, &order, self.config.batch_size, false);
+                let batches = prepare_collated(&self.model, scenes, &groups, true)?;
+                let clip = self.config.clip_grad;
+                let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr);
+                Ok(EpochLoss { mean, steps: batches.len() })
+            }
+        }
     }
     fn validate(&self) -> f64 {
         validate(&self.model, &self.val)
@@ -196,20 +270,29 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                     (state, fresh_record(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };
-            let model = seeded(config.seed as i64, || build_model(config, state, &vars));
+            let model = build_model(config, state, &vars);
             let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
             if let Some(snapshot) = &resumed {
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
             }
-            let train = prepare_scenes(&model, &train_data.scenes, true)?;
-            let val = prepare_scenes(&model, &val_data.scenes, true)?;
+            let (train, val) = match config.batching() {
+                Batching::Sequenced => (
+                    EtTrainData::Sequenced(prepare_scenes(&model, &train_data.scenes, true)?),
+                    prepare_scenes(&model, &val_data.scenes, true)?,
+                ),
+                Batching::Collated => {
+                    let sizes: Vec<usize> = val_data.scenes.iter().map(Scene::num_peds).collect();
+                    let in_order: Vec<usize> = (0..sizes.len()).collect();
+                    let groups = collated_batches(&sizes, &in_order, config.batch_size, true);
+                    let val = prepare_collated(&model, &val_data.scenes, &groups, true)?;
+                    (EtTrainData::Collated(train_data.scenes), val)
+                }
+            };
             let mut learner = EtLearner { model, vars, optimizer, config: config.clone(), train, val };
             run_epochs(&mut learner, config, dir, record, options)
         }
         Space::Euclidean => {
-            let net = seeded(config.seed as i64, || {
-                EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64)
-            });
+            let net = build_euclidean(config, &vars);
             let mut optimizer = Sgd::new(vars.variables().into_iter().collect());
             if let Some(snapshot) = &resumed {
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
@@ -245,7 +328,7 @@ fn run_epochs(
     for epoch in start_epoch..last_epoch {
         let started = Instant::now();
         let lr = config.lr_at(epoch);
-        let loss = learner.train_epoch(epoch, lr);
+        let EpochLoss { mean: loss, steps } = learner.train_epoch(epoch, lr)?;
         let seconds = started.elapsed().as_secs_f64();
         train_seconds += seconds;
         let val_started = Instant::now();
@@ -262,13 +345,18 @@ fn run_epochs(
         }
         record["epochs_done"] = json!(epoch + 1);
         record["history"].as_array_mut().expect("history is a list").push(json!({
-            "epoch": epoch, "lr": lr, "train_loss": loss, "val": val, "train_seconds": seconds, "val_seconds": val_seconds,
+            "epoch": epoch, "lr": lr, "train_loss": loss, "steps": steps, "val": val, "train_seconds": seconds,
+            "val_seconds": val_seconds,
         }));
         record["config"] = serde_json::to_value(config).expect("config serialises");
         record["et_state"] = learner.extra_state();
         if improved {
             let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
             checkpoint::save(&dir.join("best"), &snapshot)?;
+        }
+        if options.keep_epochs {
+            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
+            checkpoint::save(&dir.join("epochs").join(format!("{epoch:03}")), &snapshot)?;
         }
         let snapshot =
             Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state: record.clone() };
@@ -378,24 +466,19 @@ pub fn euclidean_accumulate(
 }
 
 impl Learner for EuclideanLearner {
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> f64 {
-        // A fresh permutation per epoch from (seed, epoch): shuffled like the original, and the same
-        // after a resume.
-        let seed = (self.config.seed as i64).wrapping_mul(1_000_003).wrapping_add(epoch as i64);
-        let order: Vec<i64> = seeded(seed, || Tensor::randperm(self.train.len() as i64, (Kind::Int64, Device::Cpu)))
-            .try_into()
-            .expect("int64 permutation");
-        let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i as usize]).collect();
+    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
+        let order = epoch_permutation(self.config.seed, epoch, self.train.len());
+        let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i]).collect();
         let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
-        euclidean_accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
+        let (mean, steps) = euclidean_accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
             optimizer.zero_grad();
             group.backward();
             if let Some(max_norm) = clip {
                 optimizer.clip_grad_norm(max_norm);
             }
             optimizer.step(lr);
-        })
-        .0
+        });
+        Ok(EpochLoss { mean, steps })
     }
 
     fn validate(&self) -> f64 {
@@ -459,6 +542,34 @@ pub fn train_epoch(
     total / batches.len().max(1) as f64
 }
 
+/// One epoch of the collated regime: one forward and one clipped AdamW step per batch of whole
+/// scenes, on the batch's mean pedestrian loss. A NaN batch loss adds no gradient (the
+/// reference's guard replaces it by 0), and the step is still taken, as in [`train_epoch`].
+/// Returns the mean batch loss.
+pub fn train_collated_epoch(
+    model: &EigenTrajectory,
+    optimizer: &mut dyn Optimizer,
+    batches: &[PreparedBatch],
+    clip_grad: Option<f64>,
+    lr: f64,
+) -> f64 {
+    let mut total = 0.0;
+    for batch in batches {
+        optimizer.zero_grad();
+        let loss = model.training_loss(batch, true).expect("training batches have futures");
+        let value = loss.total.double_value(&[]);
+        if !value.is_nan() {
+            total += value;
+            loss.total.backward();
+        }
+        if let Some(max_norm) = clip_grad {
+            optimizer.clip_grad_norm(max_norm);
+        }
+        optimizer.step(lr);
+    }
+    total / batches.len().max(1) as f64
+}
+
 fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
@@ -500,16 +611,12 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
         Space::Et => Some(et_state_from_json(&record["et_state"], &dir)?),
         Space::Euclidean => None,
     };
-    // The initial weights are overwritten below, but drawing them must not disturb seeded work on
-    // other threads.
-    let model = seeded(config.seed as i64, || match state {
+    // The initial weights are overwritten below; both builders draw them under the generator
+    // lock, so loading cannot disturb seeded work on other threads.
+    let model = match state {
         Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars))),
-        None => TrainedModel::Euclidean(Box::new(EuclideanStgcnn::new(
-            &vars.root(),
-            config.obs_len as i64,
-            config.pred_len as i64,
-        ))),
-    });
+        None => TrainedModel::Euclidean(Box::new(build_euclidean(&config, &vars))),
+    };
     checkpoint::load_weights(&dir, &mut vars)?;
     Ok(Trained { config, model, _vars: vars })
 }
