@@ -4,6 +4,7 @@
 //! beside the paper's numbers and writes `results/`.
 
 mod provenance;
+mod study;
 mod table1;
 mod table2;
 
@@ -23,6 +24,18 @@ enum Command {
         #[command(subcommand)]
         table: Table,
     },
+    /// Studies around the tables' numbers.
+    Study {
+        #[command(subcommand)]
+        study: Study,
+    },
+}
+
+#[derive(Subcommand)]
+enum Study {
+    /// Test every epoch of a retraced Table 2 cell: how far one selected checkpoint can lie from
+    /// a run's typical epoch.
+    Epochs(study::EpochsArgs),
 }
 
 #[derive(Subcommand)]
@@ -38,5 +51,6 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
+        Command::Study { study: Study::Epochs(args) } => study::run(&args),
     }
 }

@@ -355,7 +355,10 @@ fn run_epochs(
             checkpoint::save(&dir.join("best"), &snapshot)?;
         }
         if options.keep_epochs {
-            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
+            // Weights and what loading needs; the history stays in `latest/`.
+            let mut state = record.clone();
+            state["history"] = json!([]);
+            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state };
             checkpoint::save(&dir.join("epochs").join(format!("{epoch:03}")), &snapshot)?;
         }
         let snapshot =

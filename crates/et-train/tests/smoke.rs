@@ -73,8 +73,14 @@ fn euclidean_stgcnn_trains_deterministically_and_resumes_exactly() {
     let config = TrainConfig { num_epochs: 2, batch_size: 16, seed: 3, ..TrainConfig::euclidean_stgcnn("zara1") };
     let root = tempfile::tempdir().expect("tempdir");
     let (a, c) = (root.path().join("a"), root.path().join("c"));
-    let full = train(&config, &a, &options(None)).expect("trains");
+    let keep = RunOptions { keep_epochs: true, ..options(None) };
+    let full = train(&config, &a, &keep).expect("trains");
     assert!(full.finished && full.best_val.is_finite());
+    // Kept epochs are loadable snapshots; the last one is the final weights.
+    let kept = load_trained(&a.join("epochs/001"), tch::Device::Cpu).expect("epoch 1 loads");
+    let last = load_trained(&a.join("latest"), tch::Device::Cpu).expect("latest loads");
+    assert_eq!(kept.test(Some(5)).expect("tests").mean(), last.test(Some(5)).expect("tests").mean());
+    assert!(a.join("epochs/000/weights.safetensors").exists() && !a.join("epochs/002").exists());
     train(&config, &c, &options(Some(1))).expect("first epoch");
     train(&config, &c, &options(None)).expect("resumes");
     assert_eq!(history(&a), history(&c));

@@ -1,0 +1,182 @@
+//! `cargo xtask study epochs`: how much a cell's test metrics move from epoch to epoch. The cell's
+//! training is repeated with every epoch's weights kept, checked to retrace the cell, and each
+//! epoch from `--from` on is tested. It measures how far the single selected checkpoint that a
+//! paper reports could lie from a run's typical epoch.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use et_train::{RunOptions, TrainConfig, load_trained, train, write_file_atomic};
+use serde_json::{Value, json};
+
+use crate::provenance::provenance;
+
+/// Options of `cargo xtask study epochs`.
+#[derive(clap::Args)]
+pub struct EpochsArgs {
+    /// The Table 2 cell to retrace, e.g. `stgcnn-euclidean-univ-s0`.
+    #[arg(long)]
+    cell: String,
+    /// First epoch to test.
+    #[arg(long, default_value_t = 0)]
+    from: usize,
+    /// Where the cells are and the study goes (`<out_dir>/studies/epochs-<cell>.{json,md}`).
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+    /// Where the retraced run keeps its per-epoch weights (resumable, not committed).
+    #[arg(long, default_value = "runs/studies")]
+    runs_dir: PathBuf,
+}
+
+/// Quantiles of a sample (nearest rank).
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Spearman rank correlation (no ties expected in float metrics).
+fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let ranks = |v: &[f64]| {
+        let mut order: Vec<usize> = (0..v.len()).collect();
+        order.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut rank = vec![0.0; v.len()];
+        for (r, &i) in order.iter().enumerate() {
+            rank[i] = r as f64;
+        }
+        rank
+    };
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let mean = (n - 1.0) / 2.0;
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - mean) * (y - mean)).sum();
+    let var: f64 = ra.iter().map(|x| (x - mean).powi(2)).sum();
+    cov / var
+}
+
+pub fn run(args: &EpochsArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let cell_path = args.out_dir.join("cells").join(&args.cell).join("cell.json");
+    let cell: Value = serde_json::from_str(
+        &std::fs::read_to_string(&cell_path).with_context(|| format!("{}: cannot read", cell_path.display()))?,
+    )
+    .with_context(|| format!("{}: not JSON", cell_path.display()))?;
+    let config: TrainConfig = serde_json::from_value(cell["config"].clone())
+        .with_context(|| format!("{}: `config` is not a training config", cell_path.display()))?;
+    let dir = args.runs_dir.join(&args.cell);
+    eprintln!("{}: retracing {} epochs with every epoch kept in {}", args.cell, config.num_epochs, dir.display());
+    let options = RunOptions {
+        keep_epochs: true,
+        progress: true,
+        provenance: provenance(0.0, json!({})),
+        ..RunOptions::default()
+    };
+    let summary = train(&config, &dir, &options)?;
+    // The kept epochs only speak for the cell if the retraced run is the same run.
+    let retraces = cell["best_epoch"].as_u64() == Some(summary.best_epoch as u64)
+        && cell["best_val"].as_f64() == Some(summary.best_val);
+    if !retraces {
+        bail!(
+            "{}: the retraced run selected epoch {} (validation {}), the cell epoch {} ({}); not the same run",
+            args.cell,
+            summary.best_epoch,
+            summary.best_val,
+            cell["best_epoch"],
+            cell["best_val"]
+        );
+    }
+    let latest: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("latest/state.json"))?)?;
+    let history = latest["history"].as_array().cloned().unwrap_or_default();
+    let mut rows = Vec::new();
+    for epoch in args.from..summary.epochs {
+        let snapshot = dir.join("epochs").join(format!("{epoch:03}"));
+        let metrics = load_trained(&snapshot, options.device)?.test(None)?.mean();
+        let val = history.get(epoch).and_then(|h| h["val"].as_f64());
+        eprintln!(
+            "epoch {epoch:3}: val {:>9.5}  ADE {:.3}  FDE {:.3}",
+            val.unwrap_or(f64::NAN),
+            metrics.ade,
+            metrics.fde
+        );
+        rows.push(json!({"epoch": epoch, "val": val, "ade": metrics.ade, "fde": metrics.fde,
+            "tcc": metrics.tcc, "col": metrics.col}));
+    }
+    if rows.is_empty() {
+        bail!("--from {} leaves no epoch to test (the run has {})", args.from, summary.epochs);
+    }
+    let column = |key: &str| rows.iter().map(|r| r[key].as_f64().unwrap_or(f64::NAN)).collect::<Vec<f64>>();
+    let spread = |values: &[f64]| {
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        json!({"min": sorted[0], "q10": quantile(&sorted, 0.1), "median": quantile(&sorted, 0.5),
+            "q90": quantile(&sorted, 0.9), "max": sorted[sorted.len() - 1]})
+    };
+    let (ade, fde, val) = (column("ade"), column("fde"), column("val"));
+    let summary_json = json!({
+        "epochs_tested": rows.len(),
+        "selected": {"epoch": summary.best_epoch, "ade": cell["ade"], "fde": cell["fde"]},
+        "ade": spread(&ade),
+        "fde": spread(&fde),
+        "spearman_val_test_fde": spearman(&val, &fde),
+    });
+    let study = json!({
+        "cell": args.cell,
+        "from_epoch": args.from,
+        "summary": summary_json,
+        "epochs": rows,
+        "config": cell["config"],
+        "provenance": provenance(started.elapsed().as_secs_f64(), json!({})),
+    });
+    let out = args.out_dir.join("studies");
+    let s = &study["summary"];
+    let line = |key: &str| {
+        let q = &s[key];
+        format!(
+            "| {key} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            s["selected"][key].as_f64().unwrap_or(f64::NAN),
+            q["min"].as_f64().unwrap_or(f64::NAN),
+            q["q10"].as_f64().unwrap_or(f64::NAN),
+            q["median"].as_f64().unwrap_or(f64::NAN),
+            q["q90"].as_f64().unwrap_or(f64::NAN),
+            q["max"].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    let md = format!(
+        "# Test metrics per epoch: {} (epochs {}–{})\n\n`{}` at {}; the selected checkpoint is epoch {}. \
+         Spearman correlation of validation metric and test FDE over these epochs: {:.2}.\n\n\
+         | metric | selected | min | 10 % | median | 90 % | max |\n|---|---|---|---|---|---|---|\n{}\n{}\n",
+        args.cell,
+        args.from,
+        summary.epochs - 1,
+        study["provenance"]["command"].as_str().unwrap_or(""),
+        study["provenance"]["commit"].as_str().unwrap_or(""),
+        summary.best_epoch,
+        s["spearman_val_test_fde"].as_f64().unwrap_or(f64::NAN),
+        line("ade"),
+        line("fde"),
+    );
+    write_file_atomic(
+        &out.join(format!("epochs-{}.json", args.cell)),
+        serde_json::to_string_pretty(&study)?.as_bytes(),
+    )?;
+    write_file_atomic(&out.join(format!("epochs-{}.md", args.cell)), md.as_bytes())?;
+    print!("{md}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spearman_is_one_for_monotone_and_minus_one_for_reversed_pairs() {
+        let a = [0.1, 0.5, 0.3, 0.9];
+        assert!((spearman(&a, &[1.0, 7.0, 2.0, 8.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&a, &[4.0, -1.0, 0.0, -3.0]) + 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn quantiles_pick_the_nearest_rank() {
+        let sorted: Vec<f64> = (0..11).map(f64::from).collect();
+        assert_eq!((quantile(&sorted, 0.0), quantile(&sorted, 0.1), quantile(&sorted, 0.5)), (0.0, 1.0, 5.0));
+        assert_eq!(quantile(&sorted, 1.0), 10.0);
+    }
+}
