@@ -36,6 +36,8 @@ enum Study {
     /// Test every epoch of a retraced Table 2 cell: how far one selected checkpoint can lie from
     /// a run's typical epoch.
     Epochs(study::EpochsArgs),
+    /// Train an ET cell again under another batching regime and test it beside the cell.
+    Batching(study::BatchingArgs),
 }
 
 #[derive(Subcommand)]
@@ -51,6 +53,7 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
-        Command::Study { study: Study::Epochs(args) } => study::run(&args),
+        Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
+        Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
     }
 }

@@ -1,12 +1,15 @@
-//! `cargo xtask study epochs`: how much a cell's test metrics move from epoch to epoch. The cell's
-//! training is repeated with every epoch's weights kept, checked to retrace the cell, and each
-//! epoch from `--from` on is tested. It measures how far the single selected checkpoint that a
-//! paper reports could lie from a run's typical epoch.
+//! Studies around Table 2's cells, each written to `results/studies/` with its provenance.
+//!
+//! - `epochs`: how much a cell's test metrics move from epoch to epoch. The cell's training is
+//!   repeated with every epoch's weights kept, checked to retrace the cell, and each epoch from
+//!   `--from` on is tested. It measures how far the single selected checkpoint that a paper
+//!   reports could lie from a run's typical epoch.
+//! - `batching`: an ET cell trained again under another batching regime, beside the cell.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use et_train::{RunOptions, TrainConfig, load_trained, train, write_file_atomic};
+use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train, write_file_atomic};
 use serde_json::{Value, json};
 
 use crate::provenance::provenance;
@@ -52,15 +55,19 @@ fn spearman(a: &[f64], b: &[f64]) -> f64 {
     cov / var
 }
 
-pub fn run(args: &EpochsArgs) -> Result<()> {
+/// A finished cell's record and its training config.
+fn read_cell(out_dir: &std::path::Path, name: &str) -> Result<(Value, TrainConfig)> {
+    let path = out_dir.join("cells").join(name).join("cell.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let cell: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let config = serde_json::from_value(cell["config"].clone())
+        .with_context(|| format!("{}: `config` is not a training config", path.display()))?;
+    Ok((cell, config))
+}
+
+pub fn run_epochs(args: &EpochsArgs) -> Result<()> {
     let started = std::time::Instant::now();
-    let cell_path = args.out_dir.join("cells").join(&args.cell).join("cell.json");
-    let cell: Value = serde_json::from_str(
-        &std::fs::read_to_string(&cell_path).with_context(|| format!("{}: cannot read", cell_path.display()))?,
-    )
-    .with_context(|| format!("{}: not JSON", cell_path.display()))?;
-    let config: TrainConfig = serde_json::from_value(cell["config"].clone())
-        .with_context(|| format!("{}: `config` is not a training config", cell_path.display()))?;
+    let (cell, config) = read_cell(&args.out_dir, &args.cell)?;
     let dir = args.runs_dir.join(&args.cell);
     eprintln!("{}: retracing {} epochs with every epoch kept in {}", args.cell, config.num_epochs, dir.display());
     let options = RunOptions {
@@ -159,6 +166,70 @@ pub fn run(args: &EpochsArgs) -> Result<()> {
     )?;
     write_file_atomic(&out.join(format!("epochs-{}.md", args.cell)), md.as_bytes())?;
     print!("{md}");
+    Ok(())
+}
+
+/// Options of `cargo xtask study batching`.
+#[derive(clap::Args)]
+pub struct BatchingArgs {
+    /// The ET cell to train again, e.g. `stgcnn-et-eth-s0`.
+    #[arg(long)]
+    cell: String,
+    /// The regime to train it with.
+    #[arg(long, value_parser = ["sequenced", "collated"])]
+    batching: String,
+    /// Where the cells are and the study goes (`<out_dir>/studies/batching-<cell>-<regime>.json`).
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+    /// Where the run is trained (resumable, not committed).
+    #[arg(long, default_value = "runs/studies")]
+    runs_dir: PathBuf,
+}
+
+pub fn run_batching(args: &BatchingArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let (cell, mut config) = read_cell(&args.out_dir, &args.cell)?;
+    if config.space != Space::Et {
+        bail!("{}: batching regimes apply to ET-space cells", args.cell);
+    }
+    let batching = if args.batching == "collated" { Batching::Collated } else { Batching::Sequenced };
+    config.batching = Some(batching);
+    let name = format!("{}-{}", args.cell, args.batching);
+    let dir = args.runs_dir.join(&name);
+    eprintln!("{name}: training {} epochs in {} (resumes if interrupted)", config.num_epochs, dir.display());
+    let options = RunOptions { progress: true, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
+    let summary = train(&config, &dir, &options)?;
+    if !summary.finished {
+        bail!("{name}: stopped after {} of {} epochs; rerun to resume", summary.epochs, config.num_epochs);
+    }
+    let metrics = load_trained(&dir.join("best"), options.device)?.test(None)?.mean();
+    let latest: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("latest/state.json"))?)?;
+    let history = latest["history"].as_array().cloned().unwrap_or_default();
+    let mean_of = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>() / history.len().max(1) as f64;
+    let study = json!({
+        "cell": args.cell,
+        "batching": args.batching,
+        "this": {"ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
+            "best_epoch": summary.best_epoch, "best_val": summary.best_val,
+            "train_seconds_per_epoch": mean_of("train_seconds"), "steps_per_epoch": mean_of("steps")},
+        "cell_metrics": {"ade": cell["ade"], "fde": cell["fde"], "tcc": cell["tcc"], "col": cell["col"],
+            "best_epoch": cell["best_epoch"], "best_val": cell["best_val"],
+            "train_seconds_per_epoch": cell["train_seconds_per_epoch"]},
+        "config": serde_json::to_value(&config)?,
+        "provenance": provenance(started.elapsed().as_secs_f64(), json!({})),
+    });
+    let path = args.out_dir.join("studies").join(format!("batching-{name}.json"));
+    write_file_atomic(&path, serde_json::to_string_pretty(&study)?.as_bytes())?;
+    println!(
+        "{name}: ADE {:.3} FDE {:.3} (cell {:.3} / {:.3}), best epoch {}, {:.2} s per epoch → {}",
+        metrics.ade,
+        metrics.fde,
+        cell["ade"].as_f64().unwrap_or(f64::NAN),
+        cell["fde"].as_f64().unwrap_or(f64::NAN),
+        summary.best_epoch,
+        mean_of("train_seconds"),
+        path.display()
+    );
     Ok(())
 }
 

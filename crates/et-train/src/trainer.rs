@@ -257,6 +257,9 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
     let resumed = checkpoint::existing(&dir.join("latest"));
     let record = resumed.as_deref().map(checkpoint::read_state).transpose()?;
+    if let (Some(record), Some(snapshot)) = (&record, &resumed) {
+        check_same_run(config, &record["config"], snapshot)?;
+    }
     let mut vars = VarStore::new(options.device);
     match config.space {
         Space::Et => {
@@ -304,6 +307,25 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             run_epochs(&mut learner, config, dir, record, options)
         }
     }
+}
+
+/// A run resumes only under the config it was started with (the epoch count may grow).
+fn check_same_run(config: &TrainConfig, stored: &Value, snapshot: &Path) -> Result<()> {
+    let path = snapshot.join("state.json");
+    let stored: TrainConfig = serde_json::from_value(stored.clone())
+        .map_err(|e| Error::Checkpoint { path: path.clone(), message: format!("config: {e}") })?;
+    let ignoring_epochs = |c: &TrainConfig| TrainConfig { num_epochs: 0, ..c.clone() };
+    if ignoring_epochs(&stored) == ignoring_epochs(config) {
+        return Ok(());
+    }
+    Err(Error::Checkpoint {
+        path,
+        message: format!(
+            "this run was started with another config; resume it with that one or use a new folder \
+             (stored: {})",
+            serde_json::to_string(&stored).expect("config serialises")
+        ),
+    })
 }
 
 fn run_epochs(

@@ -136,6 +136,11 @@ fn collated_training_is_deterministic_resumes_exactly_and_steps_once_per_full_ba
         assert!((fewest..=most).contains(&steps), "{steps} steps for {peds} pedestrians, expected {fewest}..={most}");
     }
 
+    // A run resumes only under its own config: here, not sequenced.
+    let other = TrainConfig { batching: Some(Batching::Sequenced), num_epochs: 3, ..config.clone() };
+    let error = train(&other, &a, &options(None)).expect_err("another regime");
+    assert!(error.to_string().contains("another config"), "{error}");
+
     // The checkpoint records its regime and tests one scene per forward.
     let trained = load_trained(&a.join("best"), tch::Device::Cpu).expect("loads");
     assert_eq!(trained.config.batching(), Batching::Collated);
