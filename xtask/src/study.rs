@@ -130,6 +130,7 @@ pub fn run_epochs(args: &EpochsArgs) -> Result<()> {
         "summary": summary_json,
         "epochs": rows,
         "config": cell["config"],
+        "trained_by": latest["invocations"],
         "provenance": provenance(started.elapsed().as_secs_f64(), json!({})),
     });
     let out = args.out_dir.join("studies");
@@ -216,6 +217,7 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
             "best_epoch": cell["best_epoch"], "best_val": cell["best_val"],
             "train_seconds_per_epoch": cell["train_seconds_per_epoch"]},
         "config": serde_json::to_value(&config)?,
+        "trained_by": latest["invocations"],
         "provenance": provenance(started.elapsed().as_secs_f64(), json!({})),
     });
     let path = args.out_dir.join("studies").join(format!("batching-{name}.json"));
