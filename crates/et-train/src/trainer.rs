@@ -212,6 +212,13 @@ impl Learner for EtLearner {
                 let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
                 let order = epoch_permutation(self.config.seed, epoch, scenes.len());
                 let groups = collated_batches(&sizes, &order, self.config.batch_size, false);
+                if groups.is_empty() {
+                    return Err(Error::Config(format!(
+                        "collated batching: the {} training pedestrians do not fill one batch of batch_size = {}",
+                        sizes.iter().sum::<usize>(),
+                        self.config.batch_size
+                    )));
+                }
                 let batches = prepare_collated(&self.model, scenes, &groups, true)?;
                 let clip = self.config.clip_grad;
                 let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr);

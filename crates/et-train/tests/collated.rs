@@ -141,6 +141,11 @@ fn collated_training_is_deterministic_resumes_exactly_and_steps_once_per_full_ba
     let error = train(&other, &a, &options(None)).expect_err("another regime");
     assert!(error.to_string().contains("another config"), "{error}");
 
+    // Too few pedestrians for one batch is an error, not an epoch without steps.
+    let too_big = TrainConfig { batch_size: 100_000, ..config.clone() };
+    let error = train(&too_big, &root.path().join("d"), &options(None)).expect_err("nothing to train on");
+    assert!(error.to_string().contains("do not fill one batch"), "{error}");
+
     // The checkpoint records its regime and tests one scene per forward.
     let trained = load_trained(&a.join("best"), tch::Device::Cpu).expect("loads");
     assert_eq!(trained.config.batching(), Batching::Collated);
