@@ -1,59 +1,33 @@
-//! `cargo xtask`: reproduces the paper's tables from the crates of this workspace.
+//! `cargo xtask`: makes sure the native libraries are there, then hands the command to the table
+//! runner (`xtask-tables`).
 //!
-//! The logic lives in the library crates; this binary picks the cells of each table, sets them
-//! beside the paper's numbers and writes `results/`.
+//! The table runner links libtorch, so it cannot be built before libtorch is installed. This
+//! launcher depends on nothing native: it runs `scripts/setup` (idempotent, quick when everything
+//! is present; it installs OpenBLAS and libtorch 2.13 on a fresh machine and prints the exact
+//! command when it cannot), then `cargo run --release -p xtask-tables` with the same arguments.
 
-mod provenance;
-mod study;
-mod table1;
-mod table2;
+use std::path::Path;
+use std::process::{Command, ExitCode};
 
-use clap::{Parser, Subcommand};
+use anyhow::{Context, Result, bail};
 
-#[derive(Parser)]
-#[command(name = "cargo xtask", about = "Reproduce the EigenTrajectory paper's tables")]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Regenerate one table of the paper.
-    Reproduce {
-        #[command(subcommand)]
-        table: Table,
-    },
-    /// Studies around the tables' numbers.
-    Study {
-        #[command(subcommand)]
-        study: Study,
-    },
-}
-
-#[derive(Subcommand)]
-enum Study {
-    /// Test every epoch of a retraced Table 2 cell: how far one selected checkpoint can lie from
-    /// a run's typical epoch.
-    Epochs(study::EpochsArgs),
-    /// Train an ET cell again under another batching regime and test it beside the cell.
-    Batching(study::BatchingArgs),
-}
-
-#[derive(Subcommand)]
-enum Table {
-    /// Table 1: reconstruction error of each descriptor on each scene's test split (mm).
-    Table1(table1::Args),
-    /// Table 2: backbones in Euclidean and ET space on ETH/UCY (resumable cells).
-    Table2(table2::Args),
-}
-
-fn main() -> anyhow::Result<()> {
-    provenance::record_start();
-    match Cli::parse().command {
-        Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
-        Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
-        Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
-        Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
+fn main() -> Result<ExitCode> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().context("xtask/ lies inside the workspace")?;
+    let setup = root.join("scripts/setup");
+    // Its progress goes to stderr, so that a table printed on stdout can be piped.
+    let status = Command::new(&setup)
+        .stdout(std::io::stderr())
+        .status()
+        .with_context(|| format!("cannot run {}", setup.display()))?;
+    if !status.success() {
+        bail!("{} failed (see its message above); the tables need OpenBLAS and libtorch 2.13", setup.display());
     }
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let status = Command::new(cargo)
+        .current_dir(root)
+        .args(["run", "--release", "--quiet", "--package", "xtask-tables", "--"])
+        .args(std::env::args_os().skip(1))
+        .status()
+        .context("cannot run cargo")?;
+    Ok(status.code().map_or(ExitCode::FAILURE, |code| ExitCode::from(code as u8)))
 }

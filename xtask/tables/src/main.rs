@@ -1,0 +1,60 @@
+//! The table runner behind `cargo xtask` (which installs the native libraries first): reproduces
+//! the paper's tables from the crates of this workspace.
+//!
+//! The logic lives in the library crates; this binary picks the cells of each table, sets them
+//! beside the paper's numbers and writes `results/`.
+
+mod provenance;
+mod study;
+mod table1;
+mod table2;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "Reproduce the EigenTrajectory paper's tables")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Regenerate one table of the paper.
+    Reproduce {
+        #[command(subcommand)]
+        table: Table,
+    },
+    /// Studies around the tables' numbers.
+    Study {
+        #[command(subcommand)]
+        study: Study,
+    },
+}
+
+#[derive(Subcommand)]
+enum Study {
+    /// Test every epoch of a retraced Table 2 cell: how far one selected checkpoint can lie from
+    /// a run's typical epoch.
+    Epochs(study::EpochsArgs),
+    /// Train an ET cell again under another batching regime and test it beside the cell.
+    Batching(study::BatchingArgs),
+}
+
+#[derive(Subcommand)]
+enum Table {
+    /// Table 1: reconstruction error of each descriptor on each scene's test split (mm).
+    Table1(table1::Args),
+    /// Table 2: backbones in Euclidean and ET space on ETH/UCY (resumable cells).
+    Table2(table2::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    provenance::record_start();
+    match Cli::parse().command {
+        Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
+        Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
+        Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
+        Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
+    }
+}
