@@ -22,7 +22,7 @@
 //! }
 //! let x = Tensor::zeros([8, 5], (tch::Kind::Float, tch::Device::Cpu));
 //! let zero = Zero { k: 6, samples: 20 };
-//! let input = EtInput { prepared: zero.prepare(&x), x, scene_sizes: vec![5] };
+//! let input = EtInput { prepared: zero.prepare(&x, &[5]), x, scene_sizes: vec![5] };
 //! assert_eq!(zero.forward(&input, false).size(), [6, 5, 20]);
 //! ```
 
@@ -44,21 +44,22 @@ pub struct EtInput {
 }
 
 impl EtInput {
-    /// The reference's `scene_mask`: true for pairs of pedestrians in the same scene, so that a
-    /// backbone can keep interactions within scenes of a collated batch.
-    ///
-    /// # Shapes
-    /// → `(N, N)`, bool, block-diagonal.
+    /// The reference's `scene_mask` of this batch; see [`scene_mask`].
     pub fn scene_mask(&self) -> Tensor {
-        let scene_of: Vec<i64> = self
-            .scene_sizes
-            .iter()
-            .enumerate()
-            .flat_map(|(scene, &n)| std::iter::repeat_n(scene as i64, n as usize))
-            .collect();
-        let scene_of = Tensor::from_slice(&scene_of).to_device(self.x.device());
-        scene_of.unsqueeze(1).eq_tensor(&scene_of.unsqueeze(0))
+        scene_mask(&self.scene_sizes, self.x.device())
     }
+}
+
+/// The reference's `scene_mask`: true for pairs of pedestrians in the same scene, so that a
+/// backbone can keep interactions within the scenes of a collated batch.
+///
+/// # Shapes
+/// `scene_sizes` sums to N → `(N, N)`, bool, block-diagonal.
+pub fn scene_mask(scene_sizes: &[i64], device: tch::Device) -> Tensor {
+    let scene_of: Vec<i64> =
+        scene_sizes.iter().enumerate().flat_map(|(scene, &n)| std::iter::repeat_n(scene as i64, n as usize)).collect();
+    let scene_of = Tensor::from_slice(&scene_of).to_device(device);
+    scene_of.unsqueeze(1).eq_tensor(&scene_of.unsqueeze(0))
 }
 
 /// An ET-space backbone.
@@ -67,12 +68,13 @@ pub trait Backbone {
     fn name(&self) -> &'static str;
 
     /// Per-batch preprocessing of `x` that does not depend on the weights (the reference's
-    /// "pre-hook" work, such as an adjacency). The default prepares nothing.
+    /// "pre-hook" work, such as an adjacency), given the batch's pedestrians per scene. The
+    /// default prepares nothing.
     ///
     /// # Shapes
-    /// `x`: `(k + 2, N)`.
-    fn prepare(&self, x: &Tensor) -> Vec<Tensor> {
-        let _ = x;
+    /// `x`: `(k + 2, N)`; `scene_sizes` sums to N.
+    fn prepare(&self, x: &Tensor, scene_sizes: &[i64]) -> Vec<Tensor> {
+        let _ = (x, scene_sizes);
         Vec::new()
     }
 

@@ -233,7 +233,7 @@ impl EigenTrajectory {
             })
         });
         let targets = targets.transpose()?;
-        let prepared = self.backbone.prepare(&x);
+        let prepared = self.backbone.prepare(&x, &scene_sizes);
         let on = |t: Tensor| t.to_device(self.device);
         Ok(PreparedBatch {
             input: EtInput { x, prepared, scene_sizes },

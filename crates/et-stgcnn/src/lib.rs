@@ -10,6 +10,8 @@
 //! - the ST-GCN output is *viewed*, not transposed, before the TXP-CNN, so its 3×3 kernels slide
 //!   over the (sample channel × pedestrian) plane and pedestrian order matters;
 //! - only 3 of the 4 TXP-CNN residual layers run (the unused fourth is not built);
+//! - (ours) in a batch of several scenes the ET graph is block-diagonal over the scenes; the
+//!   3×3 TXP-CNN kernels still see neighbouring pedestrians across a scene boundary;
 //! - the Euclidean graph comes from displacement vectors, so the first graph is empty.
 //!
 //! (Compiled, not run, by `cargo test`: doctest binaries live outside the rpath that finds
@@ -23,13 +25,13 @@
 //! let vs = VarStore::new(Device::Cpu);
 //! let stgcnn = EtStgcnn::new(&vs.root(), 6, 20);
 //! let x = Tensor::randn([8, 4], (Kind::Float, Device::Cpu)); // 6 coefficients + 2 origin rows, 4 pedestrians
-//! let input = EtInput { prepared: stgcnn.prepare(&x), x, scene_sizes: vec![4] };
+//! let input = EtInput { prepared: stgcnn.prepare(&x, &[4]), x, scene_sizes: vec![4] };
 //! assert_eq!(stgcnn.forward(&input, false).size(), [6, 4, 20]);
 //! ```
 
 mod network;
 
-pub use network::{GraphConv, SocialStgcnn, StgcnnConfig, normalized_laplacian};
+pub use network::{GraphConv, SocialStgcnn, StgcnnConfig, normalized_laplacian, normalized_laplacian_within};
 
 use et_backbone::{Backbone, EtInput};
 use tch::{Kind, Tensor, nn};
@@ -61,9 +63,17 @@ impl Backbone for EtStgcnn {
         "stgcnn"
     }
 
-    /// One normalised Laplacian per row of `X`, from its scalar values.
-    fn prepare(&self, x: &Tensor) -> Vec<Tensor> {
-        vec![normalized_laplacian(&x.unsqueeze(2))]
+    /// One normalised Laplacian per row of `X`, from its scalar values. In a batch of several
+    /// scenes (the collated regime) pedestrians of different scenes are not connected, so each
+    /// scene's block is its own graph.
+    fn prepare(&self, x: &Tensor, scene_sizes: &[i64]) -> Vec<Tensor> {
+        let features = x.unsqueeze(2);
+        let graph = if scene_sizes.len() > 1 {
+            normalized_laplacian_within(&features, &et_backbone::scene_mask(scene_sizes, x.device()))
+        } else {
+            normalized_laplacian(&features)
+        };
+        vec![graph]
     }
 
     fn forward(&self, input: &EtInput, train: bool) -> Tensor {

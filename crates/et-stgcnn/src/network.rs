@@ -164,11 +164,29 @@ fn graph_conv(g: &Tensor, a: &Tensor, graph: GraphConv, channels: i64) -> Tensor
 /// # Shapes
 /// `features`: `(T, N, D)` → `(T, N, N)`.
 pub fn normalized_laplacian(features: &Tensor) -> Tensor {
-    let (t, n) = (features.size()[0], features.size()[1]);
+    laplacian_of(inverse_distances(features))
+}
+
+/// [`normalized_laplacian`] with the edges restricted to `connected` pairs (e.g. a scene mask):
+/// each block of a block-diagonal mask gets the graph it would have alone.
+///
+/// # Shapes
+/// `features`: `(T, N, D)`, `connected`: `(N, N)` bool → `(T, N, N)`.
+pub fn normalized_laplacian_within(features: &Tensor, connected: &Tensor) -> Tensor {
+    let inverse = inverse_distances(features);
+    laplacian_of(inverse.where_self(connected, &inverse.zeros_like()))
+}
+
+/// `1 / ‖f_i − f_j‖`, 0 where the distance is 0: `(T, N, D)` → `(T, N, N)`.
+fn inverse_distances(features: &Tensor) -> Tensor {
     let dist = (features.unsqueeze(2) - features.unsqueeze(1)).norm_scalaropt_dim(2, [3], false);
-    let zero = dist.eq(0.0);
-    let inverse = dist.zeros_like().where_self(&zero, &dist.reciprocal());
-    let eye = Tensor::eye(n, (Kind::Float, features.device())).expand([t, n, n], false);
+    dist.zeros_like().where_self(&dist.eq(0.0), &dist.reciprocal())
+}
+
+/// `I − D^{-1/2} (A + I) D^{-1/2}` for a batch of weighted adjacencies `(T, N, N)`.
+fn laplacian_of(inverse: Tensor) -> Tensor {
+    let (t, n) = (inverse.size()[0], inverse.size()[1]);
+    let eye = Tensor::eye(n, (Kind::Float, inverse.device())).expand([t, n, n], false);
     let a_hat = inverse + &eye;
     let d = a_hat.sum_dim_intlist(&[2i64][..], false, Kind::Float).pow_tensor_scalar(-0.5);
     eye - d.unsqueeze(2) * a_hat * d.unsqueeze(1)
@@ -177,6 +195,23 @@ pub fn normalized_laplacian(features: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_masked_laplacian_gives_each_scene_its_own_graph() {
+        let features = Tensor::randn([3, 5, 1], (Kind::Float, tch::Device::Cpu));
+        let scene = [0i64, 0, 1, 1, 1];
+        let ids = Tensor::from_slice(&scene);
+        let mask = ids.unsqueeze(1).eq_tensor(&ids.unsqueeze(0));
+        let joint = normalized_laplacian_within(&features, &mask);
+        let first = normalized_laplacian(&features.narrow(1, 0, 2));
+        let second = normalized_laplacian(&features.narrow(1, 2, 3));
+        assert!(joint.narrow(1, 0, 2).narrow(2, 0, 2).allclose(&first, 1e-6, 1e-6, false));
+        assert!(joint.narrow(1, 2, 3).narrow(2, 2, 3).allclose(&second, 1e-6, 1e-6, false));
+        assert_eq!(joint.narrow(1, 0, 2).narrow(2, 2, 3).abs().sum(Kind::Double).double_value(&[]), 0.0);
+        // Without the mask the scenes are connected.
+        let all = normalized_laplacian(&features);
+        assert!(all.narrow(1, 0, 2).narrow(2, 2, 3).abs().sum(Kind::Double).double_value(&[]) > 0.0);
+    }
 
     #[test]
     fn graph_conv_equals_the_einsum_of_the_original() {

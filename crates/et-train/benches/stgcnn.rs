@@ -1,16 +1,17 @@
 //! Milliseconds per training scene (forward, backward and the amortised optimizer step) and per
 //! inference scene of ET-STGCNN and of the Euclidean Social-STGCNN on eth's first training scenes.
 //! The speed target (≤ 4 s per eth epoch of 2,785 scenes, i.e. ≤ 1.44 ms per training scene) is
-//! read off "et-stgcnn per scene/train".
+//! read off "et-stgcnn per scene/train"; "train, collated" is the collated regime's (batches of
+//! ≥ 128 pedestrians, regrouped and prepared every epoch, as the trainer does).
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use et_anchors::AnchorParams;
-use et_data::Split;
+use et_data::{Scene, Split, collated_batches};
 use et_model::EtState;
 use et_train::{
-    AdamW, EuclideanScene, Optimizer, Sgd, TrainConfig, build_model, euclidean_accumulate, load_split, prepare_scenes,
-    train_epoch,
+    AdamW, EuclideanScene, Optimizer, Sgd, TrainConfig, build_model, euclidean_accumulate, load_split,
+    prepare_collated, prepare_scenes, train_collated_epoch, train_epoch,
 };
 use tch::nn::VarStore;
 
@@ -31,6 +32,16 @@ fn stgcnn(c: &mut Criterion) {
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3)));
+    let sizes: Vec<usize> = train.scenes.iter().map(Scene::num_peds).collect();
+    let order: Vec<usize> = (0..sizes.len()).collect();
+    assert!(!collated_batches(&sizes, &order, config.batch_size, false).is_empty(), "the subset fills a batch");
+    group.bench_function("train, collated", |b| {
+        b.iter(|| {
+            let groups = collated_batches(&sizes, &order, config.batch_size, false);
+            let batches = prepare_collated(&model, &train.scenes, &groups, true).expect("prepares");
+            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3)
+        })
+    });
     group.bench_function("backbone forward only, train mode", |b| {
         b.iter(|| batches.iter().map(|s| model.backbone.forward(&s.input, true).size()[1]).sum::<i64>())
     });
