@@ -77,9 +77,10 @@ pub fn run_epochs(args: &EpochsArgs) -> Result<()> {
         ..RunOptions::default()
     };
     let summary = train(&config, &dir, &options)?;
-    // The kept epochs only speak for the cell if the retraced run is the same run.
-    let retraces = cell["best_epoch"].as_u64() == Some(summary.best_epoch as u64)
-        && cell["best_val"].as_f64() == Some(summary.best_val);
+    // The kept epochs only speak for the cell if the retraced run is the same run. (Up to the
+    // last bit: cells resumed before serde_json parsed floats exactly carry a 1-ulp error.)
+    let same_value = cell["best_val"].as_f64().is_some_and(|v| (v - summary.best_val).abs() <= 1e-12 * v.abs());
+    let retraces = cell["best_epoch"].as_u64() == Some(summary.best_epoch as u64) && same_value;
     if !retraces {
         bail!(
             "{}: the retraced run selected epoch {} (validation {}), the cell epoch {} ({}); not the same run",
