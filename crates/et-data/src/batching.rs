@@ -1,9 +1,5 @@
 //! The reference's collated batching (§1.4): whole scenes appended until a batch holds enough
-//! pedestrians, and the concatenation of a batch's scenes.
-
-use ndarray::{Array3, ArrayView3, Axis, concatenate};
-
-use crate::sequence::Scene;
+//! pedestrians. (Concatenating a batch's prepared scenes is `et_model::EigenTrajectory::collate`.)
 
 /// The reference's `TrajBatchSampler`: walks the scenes in `order` and closes a batch as soon as
 /// its pedestrians add up to at least `min_peds`. Scenes are never split. The final batch, if it
@@ -42,53 +38,6 @@ pub fn collated_batches(
     batches
 }
 
-/// Several whole scenes concatenated along the pedestrian axis (the reference's collate).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Collated {
-    /// Observed positions of all pedestrians, scene after scene.
-    ///
-    /// # Shapes
-    /// `(N, obs_len, 2)`
-    pub obs: Array3<f64>,
-    /// Their futures.
-    ///
-    /// # Shapes
-    /// `(N, pred_len, 2)`
-    pub fut: Array3<f64>,
-    /// Pedestrians per scene, in order; sums to N.
-    pub scene_sizes: Vec<usize>,
-}
-
-impl Collated {
-    /// Concatenates `scenes` in the given order.
-    ///
-    /// # Panics
-    /// If `scenes` is empty or their window lengths differ (scenes of one split never do).
-    pub fn new(scenes: &[&Scene]) -> Self {
-        let cat = |part: fn(&Scene) -> ArrayView3<'_, f64>| {
-            let views: Vec<ArrayView3<f64>> = scenes.iter().map(|s| part(s)).collect();
-            concatenate(Axis(0), &views).expect("scenes of one split share their window lengths")
-        };
-        Self {
-            obs: cat(|s| s.obs.view()),
-            fut: cat(|s| s.fut.view()),
-            scene_sizes: scenes.iter().map(|s| s.num_peds()).collect(),
-        }
-    }
-
-    /// The reference's `seq_start_end`: each scene's `[start, end)` pedestrian range.
-    pub fn seq_start_end(&self) -> Vec<(usize, usize)> {
-        self.scene_sizes
-            .iter()
-            .scan(0, |start, &n| {
-                let range = (*start, *start + n);
-                *start += n;
-                Some(range)
-            })
-            .collect()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,29 +65,5 @@ mod tests {
         // A tail that exactly reaches the threshold is a full batch, kept either way.
         assert_eq!(collated_batches(&sizes, &[0, 1, 2, 3], 6, false), vec![vec![0, 1], vec![2, 3]]);
         assert!(collated_batches(&sizes, &order, 100, false).is_empty());
-    }
-
-    fn scene(first: f64, n: usize) -> Scene {
-        Scene {
-            source: 0,
-            start_frame: first,
-            ped_ids: (0..n).map(|i| i as f64).collect(),
-            obs: Array3::from_shape_fn((n, 8, 2), |(p, t, d)| first + (p * 100 + t * 2 + d) as f64),
-            fut: Array3::from_shape_fn((n, 12, 2), |(p, t, d)| -first - (p * 100 + t * 2 + d) as f64),
-            nonlinear: vec![false; n],
-        }
-    }
-
-    #[test]
-    fn collation_concatenates_scenes_in_order_and_records_their_ranges() {
-        let (a, b) = (scene(1000.0, 2), scene(2000.0, 3));
-        let batch = Collated::new(&[&b, &a]);
-        assert_eq!(batch.obs.dim(), (5, 8, 2));
-        assert_eq!(batch.fut.dim(), (5, 12, 2));
-        assert_eq!(batch.scene_sizes, [3, 2]);
-        assert_eq!(batch.seq_start_end(), [(0, 3), (3, 5)]);
-        assert_eq!(batch.obs[[0, 0, 0]], 2000.0);
-        assert_eq!(batch.obs[[3, 0, 0]], 1000.0);
-        assert_eq!(batch.fut[[4, 11, 1]], a.fut[[1, 11, 1]]);
     }
 }

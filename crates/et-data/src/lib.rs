@@ -17,7 +17,7 @@ mod error;
 mod reader;
 mod sequence;
 
-pub use batching::{Collated, collated_batches};
+pub use batching::collated_batches;
 pub use dataset::{
     Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, default_data_root,
     read_sdd_ratios, stack_splits,

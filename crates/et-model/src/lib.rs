@@ -102,6 +102,9 @@ pub struct PreparedBatch {
     denorm: Tensor,
     /// `(N, 1, 2)`: last observed positions.
     origin: Tensor,
+    /// `(N, 2)`: the same in float64, to centre the origins of a collated batch exactly as
+    /// [`EigenTrajectory::prepare`] would.
+    last_obs: Array2<f64>,
     /// What the loss needs, when the futures are known.
     targets: Option<Targets>,
 }
@@ -191,16 +194,8 @@ impl EigenTrajectory {
         }
         let params: Vec<NormParams> = params.into_iter().map(|p| p.expect("every pedestrian is in a group")).collect();
 
-        // Origins minus their mean over the whole batch (the reference centres across scenes).
-        let last = obs.index_axis(Axis(1), obs.shape()[1] - 1);
-        let mean = last.mean_axis(Axis(0)).expect("N ≥ 1");
-        let mut x = Array2::zeros((k + 2, n));
-        x.slice_mut(ndarray::s![..k, ..]).assign(&c_obs);
-        for i in 0..n {
-            x[[k, i]] = last[[i, 0]] - mean[0];
-            x[[k + 1, i]] = last[[i, 1]] - mean[1];
-        }
-        let x = tensor2(&x).to_device(self.device);
+        let last_obs = obs.index_axis(Axis(1), obs.shape()[1] - 1).to_owned();
+        let x = Tensor::cat(&[tensor2(&c_obs), centred_origins(&last_obs)], 0).to_device(self.device);
 
         let per_ped = |f: &dyn Fn(bool) -> Tensor| Tensor::stack(&mask.iter().map(|&m| f(m)).collect::<Vec<_>>(), 0);
         let u_moving = tensor2(&self.state.space.moving.pred.vectors().to_owned());
@@ -241,6 +236,7 @@ impl EigenTrajectory {
             anchors: on(anchors),
             denorm: on(Tensor::from_slice(&denorm).view([n as i64, 2, 2])),
             origin: on(Tensor::from_slice(&origin).view([n as i64, 1, 2])),
+            last_obs,
             targets: targets.map(|t| Targets {
                 coeffs: on(t.coeffs),
                 futures: on(t.futures),
@@ -248,6 +244,41 @@ impl EigenTrajectory {
                 inv_scale: on(t.inv_scale),
             }),
         })
+    }
+
+    /// Several prepared batches as one (the collated regime's batch of whole scenes): the same as
+    /// [`prepare`](Self::prepare) on their concatenated pedestrians, without projecting them
+    /// again. Only the batch-centred origins and the backbone's preparation (e.g. its graph) are
+    /// recomputed. Futures are kept only if every part has them.
+    pub fn collate(&self, parts: &[&PreparedBatch]) -> PreparedBatch {
+        let k = self.state.k() as i64;
+        let cat = |f: fn(&PreparedBatch) -> &Tensor| Tensor::cat(&parts.iter().map(|p| f(p)).collect::<Vec<_>>(), 0);
+        let views: Vec<_> = parts.iter().map(|p| p.last_obs.view()).collect();
+        let last_obs = ndarray::concatenate(Axis(0), &views).expect("every part has (N, 2) origins");
+        let coeffs: Vec<Tensor> = parts.iter().map(|p| p.input.x.narrow(0, 0, k)).collect();
+        let x = Tensor::cat(&[Tensor::cat(&coeffs, 1), centred_origins(&last_obs).to_device(self.device)], 0);
+        let scene_sizes: Vec<i64> = parts.iter().flat_map(|p| p.input.scene_sizes.iter().copied()).collect();
+        let prepared = self.backbone.prepare(&x, &scene_sizes);
+        let targets = parts.iter().all(|p| p.targets.is_some()).then(|| {
+            let cat = |f: fn(&Targets) -> &Tensor, dim: i64| {
+                Tensor::cat(&parts.iter().map(|p| f(p.targets.as_ref().expect("checked"))).collect::<Vec<_>>(), dim)
+            };
+            Targets {
+                coeffs: cat(|t| &t.coeffs, 1), // (k, N)
+                futures: cat(|t| &t.futures, 0),
+                normalised: cat(|t| &t.normalised, 0),
+                inv_scale: cat(|t| &t.inv_scale, 0),
+            }
+        });
+        PreparedBatch {
+            input: EtInput { x, prepared, scene_sizes },
+            u_pred: cat(|p| &p.u_pred),
+            anchors: cat(|p| &p.anchors),
+            denorm: cat(|p| &p.denorm),
+            origin: cat(|p| &p.origin),
+            last_obs,
+            targets,
+        }
     }
 
     /// Anchors plus the backbone's corrections, reconstructed into world coordinates.
@@ -284,6 +315,16 @@ impl EigenTrajectory {
         let errors = diff.view([n, t, 2, s]).norm_scalaropt_dim(2, [2], false) * &targets.inv_scale; // (N, T, S)
         Some(wta_loss(&coeff_dist, &errors))
     }
+}
+
+/// The backbone's origin rows: each pedestrian's last observed position minus the mean over the
+/// whole batch (the reference centres across the scenes of a batch).
+///
+/// # Shapes
+/// `(N, 2)` → `(2, N)`, float32.
+fn centred_origins(last_obs: &Array2<f64>) -> Tensor {
+    let mean = last_obs.mean_axis(Axis(0)).expect("N ≥ 1");
+    tensor2(&(last_obs - &mean).reversed_axes())
 }
 
 /// Futures as an ndarray for the metrics.

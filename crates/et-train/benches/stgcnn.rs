@@ -2,7 +2,7 @@
 //! inference scene of ET-STGCNN and of the Euclidean Social-STGCNN on eth's first training scenes.
 //! The speed target (≤ 4 s per eth epoch of 2,785 scenes, i.e. ≤ 1.44 ms per training scene) is
 //! read off "et-stgcnn per scene/train"; "train, collated" is the collated regime's (batches of
-//! ≥ 128 pedestrians, regrouped and prepared every epoch, as the trainer does).
+//! ≥ 128 pedestrians, regrouped and collated every epoch, as the trainer does).
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -38,7 +38,7 @@ fn stgcnn(c: &mut Criterion) {
     group.bench_function("train, collated", |b| {
         b.iter(|| {
             let groups = collated_batches(&sizes, &order, config.batch_size, false);
-            let batches = prepare_collated(&model, &train.scenes, &groups, true).expect("prepares");
+            let batches = prepare_collated(&model, &batches, &groups);
             train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3)
         })
     });

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use et_anchors::AnchorParams;
-use et_data::{Collated, Scene, SequenceConfig, Split, SplitData, collated_batches};
+use et_data::{Scene, SequenceConfig, Split, SplitData, collated_batches};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
 use et_stgcnn::{EtStgcnn, EuclideanStgcnn};
@@ -131,22 +131,19 @@ pub fn prepare_scenes(model: &EigenTrajectory, scenes: &[Scene], with_future: bo
         .collect()
 }
 
-/// One prepared batch per group of scenes (the collated regime): each group's scenes are
-/// concatenated, and its origins are centred over all of its pedestrians.
+/// One batch per group of scenes (the collated regime), from the scenes' own prepared batches:
+/// each group's pedestrians are concatenated and its origins centred over all of them.
 pub fn prepare_collated(
     model: &EigenTrajectory,
-    scenes: &[Scene],
+    scenes: &[PreparedBatch],
     groups: &[Vec<usize>],
-    with_future: bool,
-) -> Result<Vec<PreparedBatch>> {
-    groups
-        .iter()
-        .map(|group| {
-            let batch = Collated::new(&group.iter().map(|&i| &scenes[i]).collect::<Vec<_>>());
-            let sizes = batch.scene_sizes.iter().map(|&n| n as i64).collect();
-            Ok(model.prepare(batch.obs.view(), with_future.then(|| batch.fut.view()), sizes)?)
-        })
-        .collect()
+) -> Vec<PreparedBatch> {
+    groups.iter().map(|group| model.collate(&group.iter().map(|&i| &scenes[i]).collect::<Vec<_>>())).collect()
+}
+
+/// Pedestrians per prepared scene.
+fn peds_per_scene(scenes: &[PreparedBatch]) -> Vec<usize> {
+    scenes.iter().map(|s| s.num_peds() as usize).collect()
 }
 
 /// Mean per-pedestrian min-over-S FDE of prepared batches (the reference's validation metric).
@@ -184,32 +181,26 @@ struct EpochLoss {
     steps: usize,
 }
 
-/// The training data of an ET learner, in the form its regime consumes.
-enum EtTrainData {
-    /// One prepared batch per scene, in fixed order, reused every epoch.
-    Sequenced(Vec<PreparedBatch>),
-    /// The scenes, regrouped into batches of a fresh permutation every epoch.
-    Collated(Vec<Scene>),
-}
-
 struct EtLearner {
     model: EigenTrajectory,
     vars: VarStore,
     optimizer: AdamW,
     config: TrainConfig,
-    train: EtTrainData,
+    /// One prepared batch per training scene, converted once; the collated regime regroups them.
+    train: Vec<PreparedBatch>,
     val: Vec<PreparedBatch>,
 }
 
 impl Learner for EtLearner {
     fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
-        match &self.train {
-            EtTrainData::Sequenced(batches) => Ok(EpochLoss {
-                mean: train_epoch(&self.model, &mut self.optimizer, batches, &self.config, lr),
-                steps: batches.len().div_ceil(self.config.batch_size),
+        let scenes = &self.train;
+        match self.config.batching() {
+            Batching::Sequenced => Ok(EpochLoss {
+                mean: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr),
+                steps: scenes.len().div_ceil(self.config.batch_size),
             }),
-            EtTrainData::Collated(scenes) => {
-                let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
+            Batching::Collated => {
+                let sizes = peds_per_scene(scenes);
                 let order = epoch_permutation(self.config.seed, epoch, scenes.len());
                 let groups = collated_batches(&sizes, &order, self.config.batch_size, false);
                 if groups.is_empty() {
@@ -219,7 +210,7 @@ impl Learner for EtLearner {
                         self.config.batch_size
                     )));
                 }
-                let batches = prepare_collated(&self.model, scenes, &groups, true)?;
+                let batches = prepare_collated(&self.model, scenes, &groups);
                 let clip = self.config.clip_grad;
                 let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr);
                 Ok(EpochLoss { mean, steps: batches.len() })
@@ -285,19 +276,13 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             if let Some(snapshot) = &resumed {
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
             }
-            let (train, val) = match config.batching() {
-                Batching::Sequenced => (
-                    EtTrainData::Sequenced(prepare_scenes(&model, &train_data.scenes, true)?),
-                    prepare_scenes(&model, &val_data.scenes, true)?,
-                ),
-                Batching::Collated => {
-                    let sizes: Vec<usize> = val_data.scenes.iter().map(Scene::num_peds).collect();
-                    let in_order: Vec<usize> = (0..sizes.len()).collect();
-                    let groups = collated_batches(&sizes, &in_order, config.batch_size, true);
-                    let val = prepare_collated(&model, &val_data.scenes, &groups, true)?;
-                    (EtTrainData::Collated(train_data.scenes), val)
-                }
-            };
+            let train = prepare_scenes(&model, &train_data.scenes, true)?;
+            let mut val = prepare_scenes(&model, &val_data.scenes, true)?;
+            if config.batching() == Batching::Collated {
+                let in_order: Vec<usize> = (0..val.len()).collect();
+                let groups = collated_batches(&peds_per_scene(&val), &in_order, config.batch_size, true);
+                val = prepare_collated(&model, &val, &groups);
+            }
             let mut learner = EtLearner { model, vars, optimizer, config: config.clone(), train, val };
             run_epochs(&mut learner, config, dir, record, options)
         }

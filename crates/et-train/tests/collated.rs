@@ -7,7 +7,7 @@ use et_data::{Scene, Split, collated_batches};
 use et_model::EtState;
 use et_train::{
     AdamW, Batching, Optimizer, RunOptions, TrainConfig, build_model, load_split, load_trained, prepare_collated,
-    train, train_collated_epoch,
+    prepare_scenes, train, train_collated_epoch,
 };
 use serde_json::Value;
 use tch::Tensor;
@@ -73,8 +73,30 @@ fn a_batch_is_whole_scenes_centred_together_and_gets_one_step() {
     let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
     let order: Vec<usize> = (0..scenes.len()).rev().collect();
     let groups = collated_batches(&sizes, &order, MIN_PEDS, false);
-    let batches = prepare_collated(&model, &scenes, &groups, true).expect("prepares");
+    let per_scene = prepare_scenes(&model, &scenes, true).expect("prepares");
+    let batches = prepare_collated(&model, &per_scene, &groups);
     assert!(batches.len() >= 2, "the subset makes several batches");
+
+    // Collating prepared scenes is preparing their concatenation, to the last bit.
+    for (group, batch) in groups.iter().zip(&batches) {
+        let cat = |part: fn(&Scene) -> ndarray::ArrayView3<'_, f64>| {
+            let views: Vec<_> = group.iter().map(|&i| part(&scenes[i])).collect();
+            ndarray::concatenate(ndarray::Axis(0), &views).expect("same window lengths")
+        };
+        let (obs, fut) = (cat(|s| s.obs.view()), cat(|s| s.fut.view()));
+        let sizes: Vec<i64> = group.iter().map(|&i| scenes[i].num_peds() as i64).collect();
+        let direct = model.prepare(obs.view(), Some(fut.view()), sizes).expect("prepares");
+        assert!(batch.input.x.equal(&direct.input.x));
+        assert_eq!(batch.input.scene_sizes, direct.input.scene_sizes);
+        assert!(batch.input.prepared[0].equal(&direct.input.prepared[0]), "the graph");
+        let (a, b) = (
+            model.training_loss(batch, false).expect("targets"),
+            model.training_loss(&direct, false).expect("targets"),
+        );
+        assert_eq!(a.total.double_value(&[]), b.total.double_value(&[]));
+        let (fa, fb) = (model.forward(batch, false).futures, model.forward(&direct, false).futures);
+        assert!(fa.equal(&fb), "the futures");
+    }
 
     let k = model.state.k() as i64;
     for (group, batch) in groups.iter().zip(&batches) {
