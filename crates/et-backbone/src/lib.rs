@@ -16,17 +16,68 @@
 //! struct Zero { k: i64, samples: i64 }
 //! impl Backbone for Zero {
 //!     fn name(&self) -> &'static str { "zero" }
-//!     fn forward(&self, input: &EtInput, _train: bool) -> Tensor {
-//!         Tensor::zeros([self.k, input.x.size()[1], self.samples], (tch::Kind::Float, input.x.device()))
+//!     fn forward(&self, input: &EtInput, _train: bool) -> et_backbone::Result<Tensor> {
+//!         Ok(Tensor::zeros([self.k, input.x.size()[1], self.samples], (tch::Kind::Float, input.x.device())))
 //!     }
 //! }
 //! let x = Tensor::zeros([8, 5], (tch::Kind::Float, tch::Device::Cpu));
 //! let zero = Zero { k: 6, samples: 20 };
 //! let input = EtInput { prepared: zero.prepare(&x, &[5]), x, scene_sizes: vec![5] };
-//! assert_eq!(zero.forward(&input, false).size(), [6, 5, 20]);
+//! assert_eq!(zero.forward(&input, false)?.size(), [6, 5, 20]);
+//! # Ok::<(), et_backbone::Error>(())
 //! ```
 
+pub mod layers;
+
 use tch::Tensor;
+
+/// What can go wrong in a backbone's forward pass.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A tensor does not have the shape the backbone needs.
+    #[error("{backbone}: {tensor} has shape {got:?}, expected {expected}")]
+    Shape {
+        /// The backbone's name.
+        backbone: &'static str,
+        /// Which tensor.
+        tensor: &'static str,
+        /// Its shape.
+        got: Vec<i64>,
+        /// The expected shape, in words.
+        expected: String,
+    },
+    /// A libtorch operation failed (its message, without the C++ frames).
+    #[error("{backbone}: {message}")]
+    Torch {
+        /// The backbone's name.
+        backbone: &'static str,
+        /// libtorch's message.
+        message: String,
+    },
+}
+
+impl Error {
+    /// A libtorch error of `backbone`, keeping only the first line of its message (the rest is a
+    /// C++ backtrace).
+    pub fn torch(backbone: &'static str, error: tch::TchError) -> Self {
+        let message = error.to_string();
+        let message = message.lines().next().unwrap_or_default().to_string();
+        Self::Torch { backbone, message }
+    }
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Checks that `tensor` has exactly `expected` as its shape.
+pub fn check_shape(backbone: &'static str, name: &'static str, tensor: &Tensor, expected: &[i64]) -> Result<()> {
+    let got = tensor.size();
+    if got == expected {
+        Ok(())
+    } else {
+        Err(Error::Shape { backbone, tensor: name, got, expected: format!("{expected:?}") })
+    }
+}
 
 /// The input of one forward pass.
 pub struct EtInput {
@@ -78,11 +129,12 @@ pub trait Backbone {
         Vec::new()
     }
 
-    /// The correction of each anchor for each pedestrian.
+    /// The correction of each anchor for each pedestrian. `train` switches dropout and batch
+    /// statistics on, as PyTorch's `model.train()`.
     ///
     /// # Shapes
     /// → `(k, N, S)`.
-    fn forward(&self, input: &EtInput, train: bool) -> Tensor;
+    fn forward(&self, input: &EtInput, train: bool) -> Result<Tensor>;
 }
 
 #[cfg(test)]

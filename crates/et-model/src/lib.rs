@@ -17,10 +17,11 @@
 //! let (obs, fut) = Dataset::Zara1.load_stacked(&default_data_root(), &[Split::Train, Split::Val], &config)?;
 //! let state = EtState::fit(obs.view(), fut.view(), 6, Dataset::Zara1.static_dist(), &AnchorParams::new(20))?;
 //! let vs = VarStore::new(Device::Cpu);
-//! let model = EigenTrajectory { state, backbone: Box::new(et_stgcnn::EtStgcnn::new(&vs.root(), 6, 20)), device: Device::Cpu };
+//! let backbone = Box::new(et_stgcnn::EtStgcnn::new(&vs.root(), 6, 20, &Default::default()));
+//! let model = EigenTrajectory { state, backbone, device: Device::Cpu };
 //! let scene = &Dataset::Zara1.load(&default_data_root(), Split::Test, &config)?.scenes[0];
 //! let batch = model.prepare(scene.obs.view(), Some(scene.fut.view()), vec![scene.num_peds() as i64])?;
-//! let loss = model.training_loss(&batch, false).expect("futures given");
+//! let loss = model.training_loss(&batch, false)?;
 //! println!("untrained loss {}", loss.total.double_value(&[]));
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -44,6 +45,12 @@ pub enum Error {
     /// Inputs that do not fit together.
     #[error("shape mismatch: {0}")]
     Shape(String),
+    /// The backbone's forward pass failed.
+    #[error(transparent)]
+    Backbone(#[from] et_backbone::Error),
+    /// A loss was asked of a batch prepared without its futures.
+    #[error("this batch was prepared without futures, so it has no loss")]
+    NoFutures,
 }
 
 /// `Result` with this crate's [`Error`].
@@ -113,6 +120,11 @@ impl PreparedBatch {
     /// Pedestrians in the batch.
     pub fn num_peds(&self) -> i64 {
         self.origin.size()[0]
+    }
+
+    /// The ground-truth future coefficients `(k, N)`, if the batch was prepared with futures.
+    pub fn future_coeffs(&self) -> Option<&Tensor> {
+        self.targets.as_ref().map(|t| &t.coeffs)
     }
 }
 
@@ -282,15 +294,15 @@ impl EigenTrajectory {
     }
 
     /// Anchors plus the backbone's corrections, reconstructed into world coordinates.
-    pub fn forward(&self, batch: &PreparedBatch, train: bool) -> Output {
+    pub fn forward(&self, batch: &PreparedBatch, train: bool) -> Result<Output> {
         let n = batch.num_peds();
-        let correction = self.backbone.forward(&batch.input, train); // (k, N, S)
+        let correction = self.backbone.forward(&batch.input, train)?; // (k, N, S)
         let c_hat = &batch.anchors + correction.permute([1, 0, 2]); // (N, k, S)
         let s = c_hat.size()[2];
         let t = batch.u_pred.size()[1] / 2;
         let normalised = batch.u_pred.bmm(&c_hat).view([n, t, 2, s]).permute([0, 3, 1, 2]).reshape([n, s * t, 2]);
         let world = (normalised.bmm(&batch.denorm) + &batch.origin).view([n, s, t, 2]).permute([1, 0, 2, 3]);
-        Output { coeffs: c_hat.permute([1, 0, 2]), futures: world }
+        Ok(Output { coeffs: c_hat.permute([1, 0, 2]), futures: world })
     }
 
     /// The loss of a batch prepared with futures, from world-space futures; `None` without them.
@@ -302,18 +314,18 @@ impl EigenTrajectory {
     /// The same loss computed in each pedestrian's normalised frame, without building world
     /// coordinates: rotation keeps distances and the scale is undone per pedestrian
     /// (‖Ŷ − Y‖ = ‖Ŷ' − Y'‖ / s), so it equals [`loss`](Self::loss) up to rounding with about half
-    /// the tensor operations. `None` without futures.
-    pub fn training_loss(&self, batch: &PreparedBatch, train: bool) -> Option<EtLoss> {
-        let targets = batch.targets.as_ref()?;
+    /// the tensor operations. An error without futures.
+    pub fn training_loss(&self, batch: &PreparedBatch, train: bool) -> Result<EtLoss> {
+        let targets = batch.targets.as_ref().ok_or(Error::NoFutures)?;
         let n = batch.num_peds();
-        let correction = self.backbone.forward(&batch.input, train); // (k, N, S)
+        let correction = self.backbone.forward(&batch.input, train)?; // (k, N, S)
         let c_hat = &batch.anchors + correction.permute([1, 0, 2]); // (N, k, S)
         let coeff_dist = (&c_hat - targets.coeffs.transpose(0, 1).unsqueeze(2)).norm_scalaropt_dim(2, [1], false);
         let s = c_hat.size()[2];
         let diff = batch.u_pred.bmm(&c_hat) - &targets.normalised; // (N, 2T, S)
         let t = diff.size()[1] / 2;
         let errors = diff.view([n, t, 2, s]).norm_scalaropt_dim(2, [2], false) * &targets.inv_scale; // (N, T, S)
-        Some(wta_loss(&coeff_dist, &errors))
+        Ok(wta_loss(&coeff_dist, &errors))
     }
 }
 

@@ -23,10 +23,11 @@
 //! use tch::{Device, Kind, Tensor, nn::VarStore};
 //!
 //! let vs = VarStore::new(Device::Cpu);
-//! let stgcnn = EtStgcnn::new(&vs.root(), 6, 20);
+//! let stgcnn = EtStgcnn::new(&vs.root(), 6, 20, &Default::default());
 //! let x = Tensor::randn([8, 4], (Kind::Float, Device::Cpu)); // 6 coefficients + 2 origin rows, 4 pedestrians
 //! let input = EtInput { prepared: stgcnn.prepare(&x, &[4]), x, scene_sizes: vec![4] };
-//! assert_eq!(stgcnn.forward(&input, false).size(), [6, 4, 20]);
+//! assert_eq!(stgcnn.forward(&input, false)?.size(), [6, 4, 20]);
+//! # Ok::<(), et_backbone::Error>(())
 //! ```
 
 mod network;
@@ -35,6 +36,24 @@ pub use network::{GraphConv, SocialStgcnn, StgcnnConfig, normalized_laplacian, n
 
 use et_backbone::{Backbone, EtInput};
 use tch::{Kind, Tensor, nn};
+
+/// The ET bridge's sizes (reference §3.2: `n_stgcnn = 1`, `n_txpcnn = 5`, kernel 3).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EtStgcnnConfig {
+    /// The original's `n_txpcnn`: the TXP-CNN runs an input layer and `n_txpcnn − 2` residual
+    /// layers (≥ 2).
+    pub n_txpcnn: usize,
+}
+
+impl Default for EtStgcnnConfig {
+    fn default() -> Self {
+        Self { n_txpcnn: 5 }
+    }
+}
+
+/// The TXP-CNN layers of the original Social-STGCNN (`n_txpcnn = 5`, so 3 residual layers run).
+const ORIGINAL_TXP_RESIDUAL_LAYERS: usize = 3;
 
 /// The ET bridge: input `(k + 2, N)` viewed as `(1, 1, k + 2, N)`, output `(k, N, S)`.
 #[derive(Debug)]
@@ -45,14 +64,16 @@ pub struct EtStgcnn {
 }
 
 impl EtStgcnn {
-    /// `k` ET coefficients, `samples` anchors (S).
-    pub fn new(path: &nn::Path, k: i64, samples: i64) -> Self {
+    /// `k` ET coefficients, `samples` anchors (S). `n_txpcnn` below 2 counts as 2 (no residual
+    /// layer); the registry rejects it before.
+    pub fn new(path: &nn::Path, k: i64, samples: i64, sizes: &EtStgcnnConfig) -> Self {
         let config = StgcnnConfig {
             in_channels: 1,
             out_channels: samples,
             seq_len: k + 2,
             pred_len: k,
             graph: GraphConv::AllKernels,
+            txp_residual_layers: sizes.n_txpcnn.saturating_sub(2),
         };
         Self { net: SocialStgcnn::new(path, config), k, samples }
     }
@@ -76,12 +97,20 @@ impl Backbone for EtStgcnn {
         vec![graph]
     }
 
-    fn forward(&self, input: &EtInput, train: bool) -> Tensor {
-        let n = input.x.size()[1];
+    fn forward(&self, input: &EtInput, train: bool) -> et_backbone::Result<Tensor> {
+        let n = input.x.size().get(1).copied().unwrap_or(0);
+        et_backbone::check_shape(self.name(), "X", &input.x, &[self.k + 2, n])?;
+        let graph = input.prepared.first().ok_or_else(|| et_backbone::Error::Shape {
+            backbone: self.name(),
+            tensor: "prepared graph",
+            got: Vec::new(),
+            expected: "one (k + 2, N, N) Laplacian from prepare()".into(),
+        })?;
+        et_backbone::check_shape(self.name(), "prepared graph", graph, &[self.k + 2, n, n])?;
         let v = input.x.view([1, 1, self.k + 2, n]);
-        let out = self.net.forward(&v, &input.prepared[0], train); // (1, S, k, N)
+        let out = self.net.forward(&v, graph, train); // (1, S, k, N)
         debug_assert_eq!(out.size(), [1, self.samples, self.k, n]);
-        out.squeeze_dim(0).permute([1, 2, 0])
+        Ok(out.squeeze_dim(0).permute([1, 2, 0]))
     }
 }
 
@@ -104,6 +133,7 @@ impl EuclideanStgcnn {
             seq_len: obs_len,
             pred_len,
             graph: GraphConv::PerStep,
+            txp_residual_layers: ORIGINAL_TXP_RESIDUAL_LAYERS,
         };
         Self { net: SocialStgcnn::new(path, config) }
     }

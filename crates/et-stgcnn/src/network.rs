@@ -1,6 +1,7 @@
 //! Social-STGCNN (Mohamed et al., CVPR 2020): one ST-GCN block and a TXP-CNN, in the two variants
 //! the paper's experiments use.
 
+use et_backbone::layers::PRelu;
 use tch::nn::{self, Module, ModuleT};
 use tch::{Kind, Tensor};
 
@@ -27,37 +28,17 @@ pub struct StgcnnConfig {
     pub pred_len: i64,
     /// Graph convolution variant.
     pub graph: GraphConv,
+    /// TXP-CNN residual layers that run: the original's `n_txpcnn − 2` (it builds `n_txpcnn − 1`
+    /// but its loop stops one short, so the last one never receives a gradient; we do not build
+    /// it).
+    pub txp_residual_layers: usize,
 }
 
-/// A PReLU with one learnable slope, initialised to 0.25 (PyTorch's default).
-#[derive(Debug)]
-struct PRelu(Tensor);
-
-impl PRelu {
-    fn new(path: nn::Path) -> Self {
-        PRelu(path.var("weight", &[1], nn::Init::Const(0.25)))
-    }
-}
-
-impl Module for PRelu {
-    fn forward(&self, x: &Tensor) -> Tensor {
-        x.prelu(&self.0)
-    }
-}
-
-/// A convolution with PyTorch's default initialisation: weights and bias uniform in ±1/√fan_in
-/// (`kaiming_uniform_(a = √5)`). tch's own default (ReLU-gain Kaiming, zero bias) draws weights
-/// √6 times wider, which on large scenes drives the Gaussian head's ρ to ±1 and the NLL to NaN.
+/// A convolution with PyTorch's default initialisation (see [`et_backbone::layers`]): tch's own
+/// default draws weights √6 times wider, which on large scenes drove the Gaussian head's ρ to ±1
+/// and the NLL to NaN.
 fn conv(path: nn::Path, c_in: i64, c_out: i64, kernel: [i64; 2], padding: [i64; 2]) -> nn::Conv2D {
-    let bound = 1.0 / ((c_in * kernel[0] * kernel[1]) as f64).sqrt();
-    let init = nn::Init::Uniform { lo: -bound, up: bound };
-    nn::conv(
-        path,
-        c_in,
-        c_out,
-        kernel,
-        nn::ConvConfigND { padding, ws_init: init, bs_init: init, ..Default::default() },
-    )
+    et_backbone::layers::conv2d(path, c_in, c_out, kernel, padding, true)
 }
 
 /// The network. Parameter paths follow the original module names (`st_gcns.0.gcn.conv`, …).
@@ -78,14 +59,10 @@ pub struct SocialStgcnn {
     txp_out: nn::Conv2D,
 }
 
-/// TXP-CNN residual layers that run (the original builds `n_txpcnn − 1 = 4` but its loop stops
-/// one short, so the fourth never receives a gradient; we do not build it).
-const TXP_RESIDUAL_LAYERS: usize = 3;
-
 impl SocialStgcnn {
     /// Builds the network under `path` with PyTorch's default initialisation.
     pub fn new(path: &nn::Path, config: StgcnnConfig) -> Self {
-        let StgcnnConfig { in_channels, out_channels, seq_len, pred_len, graph } = config;
+        let StgcnnConfig { in_channels, out_channels, seq_len, pred_len, graph, txp_residual_layers } = config;
         let block = path / "st_gcns" / "0";
         let gcn_channels = match graph {
             GraphConv::PerStep => out_channels,
@@ -106,7 +83,7 @@ impl SocialStgcnn {
             block_prelu: PRelu::new(&block / "prelu"),
             txp_in: conv(path / "tpcnns" / "0", seq_len, pred_len, [3, 3], [1, 1]),
             txp_in_prelu: PRelu::new(path / "prelus" / "0"),
-            txp_residual: (1..=TXP_RESIDUAL_LAYERS)
+            txp_residual: (1..=txp_residual_layers)
                 .map(|i| {
                     let i = i.to_string();
                     (conv(path / "tpcnns" / &i, pred_len, pred_len, [3, 3], [1, 1]), PRelu::new(path / "prelus" / &i))

@@ -33,12 +33,12 @@ fn laplacian_uses_vector_distances() {
 #[test]
 fn et_stgcnn_maps_k_plus_2_rows_to_k_by_n_by_s() {
     let vs = VarStore::new(Device::Cpu);
-    let model = EtStgcnn::new(&vs.root(), 6, 20);
+    let model = EtStgcnn::new(&vs.root(), 6, 20, &Default::default());
     let x = Tensor::randn([8, 5], (Kind::Float, Device::Cpu));
     let input = EtInput { prepared: model.prepare(&x, &[5]), x, scene_sizes: vec![5] };
     assert_eq!(input.prepared[0].size(), [8, 5, 5]);
-    assert_eq!(model.forward(&input, true).size(), [6, 5, 20]);
-    assert_eq!(model.forward(&input, false).size(), [6, 5, 20]);
+    assert_eq!(model.forward(&input, true).expect("forward").size(), [6, 5, 20]);
+    assert_eq!(model.forward(&input, false).expect("forward").size(), [6, 5, 20]);
 }
 
 #[test]

@@ -24,14 +24,16 @@ fn stgcnn(c: &mut Criterion) {
     let (obs, fut) = et_data::stack_splits(&[&train]);
     let state = EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &AnchorParams::new(20)).expect("fits");
     let vars = VarStore::new(tch::Device::Cpu);
-    let model = build_model(&config, state, &vars);
+    let model = build_model(&config, state, &vars).expect("model");
     let batches = prepare_scenes(&model, &train.scenes, true).expect("prepares");
     let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
 
     let mut group = c.benchmark_group("et-stgcnn per scene");
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
-    group.bench_function("train", |b| b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3)));
+    group.bench_function("train", |b| {
+        b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3).expect("epoch"))
+    });
     let sizes: Vec<usize> = train.scenes.iter().map(Scene::num_peds).collect();
     let order: Vec<usize> = (0..sizes.len()).collect();
     assert!(!collated_batches(&sizes, &order, config.batch_size, false).is_empty(), "the subset fills a batch");
@@ -39,22 +41,30 @@ fn stgcnn(c: &mut Criterion) {
         b.iter(|| {
             let groups = collated_batches(&sizes, &order, config.batch_size, false);
             let batches = prepare_collated(&model, &batches, &groups);
-            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3)
+            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3).expect("epoch")
         })
     });
     group.bench_function("backbone forward only, train mode", |b| {
-        b.iter(|| batches.iter().map(|s| model.backbone.forward(&s.input, true).size()[1]).sum::<i64>())
+        b.iter(|| {
+            batches.iter().map(|s| model.backbone.forward(&s.input, true).expect("forward").size()[1]).sum::<i64>()
+        })
     });
     group.bench_function("forward and loss, train mode", |b| {
         b.iter(|| {
             batches
                 .iter()
-                .map(|s| model.loss(s, &model.forward(s, true)).map_or(0.0, |l| l.total.double_value(&[])))
+                .map(|s| {
+                    model.loss(s, &model.forward(s, true).expect("forward")).map_or(0.0, |l| l.total.double_value(&[]))
+                })
                 .sum::<f64>()
         })
     });
     group.bench_function("inference", |b| {
-        b.iter(|| tch::no_grad(|| batches.iter().map(|s| model.forward(s, false).futures.size()[1]).sum::<i64>()))
+        b.iter(|| {
+            tch::no_grad(|| {
+                batches.iter().map(|s| model.forward(s, false).expect("forward").futures.size()[1]).sum::<i64>()
+            })
+        })
     });
     group.finish();
 

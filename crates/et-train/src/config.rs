@@ -14,21 +14,10 @@ pub enum Space {
     Euclidean,
 }
 
-/// How training scenes are grouped into optimizer steps (reference §1.4, §4.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Batching {
-    /// One scene per forward, in fixed order; the losses of `batch_size` scenes are summed,
-    /// divided by `batch_size` and give one step (STGCNN, SGCN, Implicit).
-    Sequenced,
-    /// Whole scenes, freshly permuted every epoch, concatenated until a batch holds at least
-    /// `batch_size` pedestrians; one forward and one step per batch; the partial last training
-    /// batch is dropped (PECNet, AgentFormer, LB-EBM).
-    Collated,
-}
+pub use et_registry::Batching;
 
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
-/// `space`, `batching` and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
+/// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -60,7 +49,7 @@ pub struct TrainConfig {
     pub pred_svd: bool,
     /// Number of samples / anchors (S).
     pub num_samples: usize,
-    /// Backbone name (`stgcnn`).
+    /// Backbone name, one of the registry's (`stgcnn`, `sgcn`, …).
     pub baseline: String,
     /// Scenes per optimizer step (sequenced regime) or pedestrians per batch (collated).
     pub batch_size: usize,
@@ -87,6 +76,10 @@ pub struct TrainConfig {
     /// The batching regime of ET-space training; unset takes the backbone's (reference §4.2).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub batching: Option<Batching>,
+    /// The backbone's own sizes, tagged by its name (`{"sgcn": {...}}`); unset takes the
+    /// reference sizes of `baseline`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<et_registry::BackboneConfig>,
 }
 
 impl Default for TrainConfig {
@@ -119,6 +112,7 @@ impl Default for TrainConfig {
             space: Space::Et,
             data_dir: None,
             batching: None,
+            backbone: None,
         }
     }
 }
@@ -152,8 +146,18 @@ impl TrainConfig {
         if self.dataset.parse::<et_data::Dataset>().is_err() {
             return bad(format!("dataset {:?} is not one of eth, hotel, univ, zara1, zara2, sdd, gcs", self.dataset));
         }
-        if self.baseline != "stgcnn" {
-            return bad(format!("baseline {:?} is not implemented yet; available: stgcnn", self.baseline));
+        let entry = et_registry::entry(&self.baseline).map_err(|e| Error::Config(format!("baseline: {e}")))?;
+        if let Some(backbone) = &self.backbone {
+            if backbone.name() != entry.name {
+                return bad(format!("backbone sizes are for {:?} but baseline is {:?}", backbone.name(), entry.name));
+            }
+            backbone.validate().map_err(|e| Error::Config(e.to_string()))?;
+        }
+        if self.space == Space::Euclidean && self.baseline != "stgcnn" {
+            return bad(format!(
+                "space euclidean: only the original Social-STGCNN is implemented, not {:?}",
+                self.baseline
+            ));
         }
         if self.obs_len < 3 || self.pred_len < 2 || self.traj_dim != 2 {
             return bad("obs_len ≥ 3, pred_len ≥ 2 and traj_dim = 2 are required".into());
@@ -175,10 +179,19 @@ impl TrainConfig {
         Ok(self)
     }
 
-    /// The batching regime: the configured one, or the backbone's (STGCNN, the one implemented
-    /// so far, is sequenced in the reference).
+    /// The batching regime: the configured one, or the backbone's in the reference (§4.2).
     pub fn batching(&self) -> Batching {
-        self.batching.unwrap_or(Batching::Sequenced)
+        self.batching.unwrap_or_else(|| self.entry().regime)
+    }
+
+    /// The backbone's registry entry.
+    pub fn entry(&self) -> &'static et_registry::Entry {
+        et_registry::entry(&self.baseline).expect("validated")
+    }
+
+    /// The backbone's sizes: the configured ones, or the reference's.
+    pub fn backbone_config(&self) -> et_registry::BackboneConfig {
+        self.backbone.clone().unwrap_or_else(|| self.entry().default_config())
     }
 
     /// The dataset.
@@ -218,6 +231,27 @@ mod tests {
         assert!(written.get("batching").is_none());
         let chosen = TrainConfig { batching: Some(Batching::Collated), ..TrainConfig::default() };
         assert_eq!(serde_json::to_value(chosen).expect("serialises")["batching"], "collated");
+    }
+
+    #[test]
+    fn unknown_backbones_are_errors_that_list_the_registered_ones() {
+        let error = TrainConfig::from_json(r#"{"baseline": "sgcnn"}"#, "typo.json").expect_err("unknown");
+        let message = error.to_string();
+        assert!(message.contains("sgcnn") && message.contains("stgcnn"), "{message}");
+    }
+
+    #[test]
+    fn backbone_sizes_must_belong_to_the_baseline_and_be_valid() {
+        let config =
+            TrainConfig::from_json(r#"{"backbone": {"stgcnn": {"n_txpcnn": 4}}}"#, "sizes.json").expect("valid");
+        assert_eq!(config.backbone_config(), et_registry::BackboneConfig::Stgcnn(et_stgcnn_sizes(4)));
+        let error = TrainConfig::from_json(r#"{"backbone": {"stgcnn": {"n_txpcnn": 1}}}"#, "small.json")
+            .expect_err("too few layers");
+        assert!(error.to_string().contains("n_txpcnn"), "{error}");
+    }
+
+    fn et_stgcnn_sizes(n_txpcnn: usize) -> et_stgcnn::EtStgcnnConfig {
+        et_stgcnn::EtStgcnnConfig { n_txpcnn }
     }
 
     #[test]

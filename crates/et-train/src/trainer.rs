@@ -8,7 +8,7 @@ use et_anchors::AnchorParams;
 use et_data::{Scene, SequenceConfig, Split, SplitData, collated_batches};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
-use et_stgcnn::{EtStgcnn, EuclideanStgcnn};
+use et_stgcnn::EuclideanStgcnn;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use tch::nn::VarStore;
@@ -109,13 +109,15 @@ pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> R
     Ok(data)
 }
 
-/// The model a config describes, with its weights in `vars`, initialised from the config's seed
-/// (under the process-wide generator lock, so concurrent runs cannot disturb each other).
-pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> EigenTrajectory {
+/// The model a config describes — the registry's backbone `config.baseline` with
+/// `config.backbone_config()` sizes — with its weights in `vars`, initialised from the config's
+/// seed (under the process-wide generator lock, so concurrent runs cannot disturb each other).
+pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> Result<EigenTrajectory> {
     let device = vars.device();
-    let backbone =
-        seeded(config.seed as i64, || EtStgcnn::new(&vars.root(), config.k as i64, config.num_samples as i64));
-    EigenTrajectory { state, backbone: Box::new(backbone), device }
+    let sizes = config.backbone_config();
+    let backbone = seeded(config.seed as i64, || sizes.build(&vars.root(), config.k as i64, config.num_samples as i64))
+        .map_err(|e| Error::Config(e.to_string()))?;
+    Ok(EigenTrajectory { state, backbone, device })
 }
 
 /// The Euclidean baseline a config describes, initialised like [`build_model`].
@@ -147,15 +149,15 @@ fn peds_per_scene(scenes: &[PreparedBatch]) -> Vec<usize> {
 }
 
 /// Mean per-pedestrian min-over-S FDE of prepared batches (the reference's validation metric).
-fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> f64 {
+fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> Result<f64> {
     tch::no_grad(|| {
         let (mut sum, mut n) = (0.0, 0i64);
         for batch in batches {
-            let loss = model.training_loss(batch, false).expect("validation batches have futures");
+            let loss = model.training_loss(batch, false)?;
             sum += loss.fde.double_value(&[]) * batch.num_peds() as f64;
             n += batch.num_peds();
         }
-        sum / n.max(1) as f64
+        Ok(sum / n.max(1) as f64)
     })
 }
 
@@ -164,7 +166,7 @@ trait Learner {
     /// One training epoch.
     fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss>;
     /// The selection metric on the validation scenes (lower is better).
-    fn validate(&self) -> f64;
+    fn validate(&self) -> Result<f64>;
     /// The weights.
     fn vars(&self) -> &VarStore;
     /// The optimizer.
@@ -196,7 +198,7 @@ impl Learner for EtLearner {
         let scenes = &self.train;
         match self.config.batching() {
             Batching::Sequenced => Ok(EpochLoss {
-                mean: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr),
+                mean: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr)?,
                 steps: scenes.len().div_ceil(self.config.batch_size),
             }),
             Batching::Collated => {
@@ -212,12 +214,12 @@ impl Learner for EtLearner {
                 }
                 let batches = prepare_collated(&self.model, scenes, &groups);
                 let clip = self.config.clip_grad;
-                let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr);
+                let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr)?;
                 Ok(EpochLoss { mean, steps: batches.len() })
             }
         }
     }
-    fn validate(&self) -> f64 {
+    fn validate(&self) -> Result<f64> {
         validate(&self.model, &self.val)
     }
     fn vars(&self) -> &VarStore {
@@ -271,7 +273,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                     (state, fresh_record(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };
-            let model = build_model(config, state, &vars);
+            let model = build_model(config, state, &vars)?;
             let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
             if let Some(snapshot) = &resumed {
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
@@ -346,7 +348,7 @@ fn run_epochs(
         let seconds = started.elapsed().as_secs_f64();
         train_seconds += seconds;
         let val_started = Instant::now();
-        let val = learner.validate();
+        let val = learner.validate()?;
         let val_seconds = val_started.elapsed().as_secs_f64();
         if !val.is_finite() {
             return Err(Error::Diverged { epoch, loss });
@@ -363,6 +365,10 @@ fn run_epochs(
             "val_seconds": val_seconds,
         }));
         record["config"] = serde_json::to_value(config).expect("config serialises");
+        if config.space == Space::Et {
+            // The backbone and its sizes, so that loading builds the backbone this run trained.
+            record["backbone"] = serde_json::to_value(config.backbone_config()).expect("sizes serialise");
+        }
         record["et_state"] = learner.extra_state();
         if improved {
             let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
@@ -498,12 +504,12 @@ impl Learner for EuclideanLearner {
         Ok(EpochLoss { mean, steps })
     }
 
-    fn validate(&self) -> f64 {
+    fn validate(&self) -> Result<f64> {
         let scenes: Vec<&EuclideanScene> = self.val.iter().collect();
         tch::no_grad(|| {
             let (mean, groups) = euclidean_accumulate(&self.net, self.config.batch_size, &scenes, false, |_| {});
             // The original divides the summed group means by the number of scenes.
-            mean * groups as f64 / scenes.len().max(1) as f64
+            Ok(mean * groups as f64 / scenes.len().max(1) as f64)
         })
     }
 
@@ -529,12 +535,12 @@ pub fn train_epoch(
     batches: &[PreparedBatch],
     config: &TrainConfig,
     lr: f64,
-) -> f64 {
+) -> Result<f64> {
     let mut total = 0.0;
     let mut group: Option<Tensor> = None;
     optimizer.zero_grad();
     for (i, batch) in batches.iter().enumerate() {
-        let loss = model.training_loss(batch, true).expect("training batches have futures");
+        let loss = model.training_loss(batch, true)?;
         // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
         let value = loss.total.double_value(&[]);
         if !value.is_nan() {
@@ -556,7 +562,7 @@ pub fn train_epoch(
             optimizer.zero_grad();
         }
     }
-    total / batches.len().max(1) as f64
+    Ok(total / batches.len().max(1) as f64)
 }
 
 /// One epoch of the collated regime: one forward and one clipped AdamW step per batch of whole
@@ -569,11 +575,11 @@ pub fn train_collated_epoch(
     batches: &[PreparedBatch],
     clip_grad: Option<f64>,
     lr: f64,
-) -> f64 {
+) -> Result<f64> {
     let mut total = 0.0;
     for batch in batches {
         optimizer.zero_grad();
-        let loss = model.training_loss(batch, true).expect("training batches have futures");
+        let loss = model.training_loss(batch, true)?;
         let value = loss.total.double_value(&[]);
         if !value.is_nan() {
             total += value;
@@ -584,7 +590,7 @@ pub fn train_collated_epoch(
         }
         optimizer.step(lr);
     }
-    total / batches.len().max(1) as f64
+    Ok(total / batches.len().max(1) as f64)
 }
 
 fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
@@ -621,8 +627,14 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
         message: "no checkpoint here (expected a folder with state.json and weights.safetensors)".into(),
     })?;
     let record = checkpoint::read_state(&dir)?;
-    let config: TrainConfig = serde_json::from_value(record["config"].clone())
-        .map_err(|e| Error::Checkpoint { path: dir.join("state.json"), message: format!("config: {e}") })?;
+    let bad = |message: String| Error::Checkpoint { path: dir.join("state.json"), message };
+    let mut config: TrainConfig =
+        serde_json::from_value(record["config"].clone()).map_err(|e| bad(format!("config: {e}")))?;
+    if !record["backbone"].is_null() {
+        let backbone = serde_json::from_value(record["backbone"].clone()).map_err(|e| bad(format!("backbone: {e}")))?;
+        config.backbone = Some(backbone);
+    }
+    let config = config.validated().map_err(|e| bad(e.to_string()))?;
     let mut vars = VarStore::new(device);
     let state = match config.space {
         Space::Et => Some(et_state_from_json(&record["et_state"], &dir)?),
@@ -631,7 +643,7 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
     // The initial weights are overwritten below; both builders draw them under the generator
     // lock, so loading cannot disturb seeded work on other threads.
     let model = match state {
-        Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars))),
+        Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars)?)),
         None => TrainedModel::Euclidean(Box::new(build_euclidean(&config, &vars))),
     };
     checkpoint::load_weights(&dir, &mut vars)?;
@@ -669,7 +681,7 @@ impl Trained {
         let futures = match &self.model {
             TrainedModel::Et(model) => {
                 let batch = model.prepare(obs, None, vec![n])?;
-                tch::no_grad(|| model.forward(&batch, false).futures)
+                tch::no_grad(|| model.forward(&batch, false))?.futures
             }
             TrainedModel::Euclidean(net) => {
                 let device = self._vars.device();

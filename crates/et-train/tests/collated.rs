@@ -35,7 +35,7 @@ fn model_and_scenes(config: &TrainConfig, vars: &tch::nn::VarStore) -> (et_model
     let (obs, fut) = et_data::stack_splits(&[&data]);
     let state = EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &et_anchors::AnchorParams::new(20))
         .expect("fits");
-    (build_model(config, state, vars), data.scenes)
+    (build_model(config, state, vars).expect("model"), data.scenes)
 }
 
 /// Counts what the trainer asks of the optimizer.
@@ -94,7 +94,10 @@ fn a_batch_is_whole_scenes_centred_together_and_gets_one_step() {
             model.training_loss(&direct, false).expect("targets"),
         );
         assert_eq!(a.total.double_value(&[]), b.total.double_value(&[]));
-        let (fa, fb) = (model.forward(batch, false).futures, model.forward(&direct, false).futures);
+        let (fa, fb) = (
+            model.forward(batch, false).expect("forward").futures,
+            model.forward(&direct, false).expect("forward").futures,
+        );
         assert!(fa.equal(&fb), "the futures");
     }
 
@@ -115,7 +118,7 @@ fn a_batch_is_whole_scenes_centred_together_and_gets_one_step() {
     let adamw = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
     let mut optimizer = Counting { inner: adamw, steps: 0, zeroed: 0 };
     let before: f64 = vars.variables().values().map(|v| v.abs().sum(tch::Kind::Double).double_value(&[])).sum();
-    let mean = train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3);
+    let mean = train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3).expect("epoch");
     let after: f64 = vars.variables().values().map(|v| v.abs().sum(tch::Kind::Double).double_value(&[])).sum();
     assert_eq!(optimizer.steps, batches.len());
     assert_eq!(optimizer.zeroed, batches.len(), "gradients are cleared before every batch");

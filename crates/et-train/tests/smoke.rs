@@ -100,9 +100,9 @@ fn the_normalised_frame_loss_equals_the_world_frame_loss() {
     let state = EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &et_anchors::AnchorParams::new(20))
         .expect("fits");
     let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-    let model = et_train::build_model(&config, state, &vars);
+    let model = et_train::build_model(&config, state, &vars).expect("model");
     for batch in et_train::prepare_scenes(&model, &data.scenes, true).expect("prepares") {
-        let world = model.loss(&batch, &model.forward(&batch, false)).expect("targets");
+        let world = model.loss(&batch, &model.forward(&batch, false).expect("forward")).expect("targets");
         let fast = model.training_loss(&batch, false).expect("targets");
         for (a, b) in [(&world.coeff, &fast.coeff), (&world.ade, &fast.ade), (&world.fde, &fast.fde)] {
             let (a, b) = (a.double_value(&[]), b.double_value(&[]));
