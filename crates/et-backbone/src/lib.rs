@@ -79,6 +79,17 @@ pub fn check_shape(backbone: &'static str, name: &'static str, tensor: &Tensor, 
     }
 }
 
+/// Checks a backbone config's layer widths: every one must be positive. The error names the
+/// first that is not, as `field[i] = value`.
+pub fn check_widths(widths: &[(&str, &[i64])]) -> std::result::Result<(), String> {
+    for (field, values) in widths {
+        if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| **v <= 0) {
+            return Err(format!("{field}[{i}] = {v}: layer widths must be positive"));
+        }
+    }
+    Ok(())
+}
+
 /// The input of one forward pass.
 pub struct EtInput {
     /// `[C_obs ; o]`: k coefficient rows, then the x and y rows of the origins minus their mean

@@ -62,6 +62,14 @@ pub enum Batching {
 pub enum BackboneConfig {
     /// Social-STGCNN.
     Stgcnn(et_stgcnn::EtStgcnnConfig),
+    /// SGCN.
+    Sgcn(et_sgcn::SgcnConfig),
+    /// PECNet.
+    Pecnet(et_pecnet::PecnetConfig),
+    /// LB-EBM.
+    Lbebm(et_lbebm::LbebmConfig),
+    /// Social-Implicit.
+    Implicit(et_implicit::ImplicitConfig),
 }
 
 /// One registered backbone.
@@ -85,12 +93,38 @@ impl Entry {
 }
 
 /// Every backbone, in the paper's order.
-pub const BACKBONES: &[Entry] = &[Entry {
-    name: "stgcnn",
-    title: "Social-STGCNN",
-    regime: Batching::Sequenced,
-    default_config: || BackboneConfig::Stgcnn(Default::default()),
-}];
+pub const BACKBONES: &[Entry] = &[
+    Entry {
+        name: "stgcnn",
+        title: "Social-STGCNN",
+        regime: Batching::Sequenced,
+        default_config: || BackboneConfig::Stgcnn(Default::default()),
+    },
+    Entry {
+        name: "sgcn",
+        title: "SGCN",
+        regime: Batching::Sequenced,
+        default_config: || BackboneConfig::Sgcn(Default::default()),
+    },
+    Entry {
+        name: "pecnet",
+        title: "PECNet",
+        regime: Batching::Collated,
+        default_config: || BackboneConfig::Pecnet(Default::default()),
+    },
+    Entry {
+        name: "lbebm",
+        title: "LB-EBM",
+        regime: Batching::Collated,
+        default_config: || BackboneConfig::Lbebm(Default::default()),
+    },
+    Entry {
+        name: "implicit",
+        title: "Social-Implicit",
+        regime: Batching::Sequenced,
+        default_config: || BackboneConfig::Implicit(Default::default()),
+    },
+];
 
 /// The names of every backbone, in the paper's order.
 pub fn names() -> Vec<&'static str> {
@@ -107,6 +141,10 @@ impl BackboneConfig {
     pub fn name(&self) -> &'static str {
         match self {
             Self::Stgcnn(_) => "stgcnn",
+            Self::Sgcn(_) => "sgcn",
+            Self::Pecnet(_) => "pecnet",
+            Self::Lbebm(_) => "lbebm",
+            Self::Implicit(_) => "implicit",
         }
     }
 
@@ -117,11 +155,14 @@ impl BackboneConfig {
 
     /// Checks the sizes.
     pub fn validate(&self) -> Result<()> {
-        let invalid = |message: &str| Err(Error::Invalid { backbone: self.name(), message: message.into() });
-        match self {
-            Self::Stgcnn(c) if c.n_txpcnn < 2 => invalid("n_txpcnn must be at least 2 (input and output layers)"),
-            Self::Stgcnn(_) => Ok(()),
-        }
+        let checked = match self {
+            Self::Stgcnn(c) => c.validate(),
+            Self::Sgcn(c) => c.validate(),
+            Self::Pecnet(c) => c.validate(),
+            Self::Lbebm(c) => c.validate(),
+            Self::Implicit(c) => c.validate(),
+        };
+        checked.map_err(|message| Error::Invalid { backbone: self.name(), message })
     }
 
     /// The backbone with these sizes for `k` coefficients and `samples` anchors, its parameters
@@ -130,6 +171,10 @@ impl BackboneConfig {
         self.validate()?;
         Ok(match self {
             Self::Stgcnn(c) => Box::new(et_stgcnn::EtStgcnn::new(path, k, samples, c)),
+            Self::Sgcn(c) => Box::new(et_sgcn::EtSgcn::new(path, k, samples, c)),
+            Self::Pecnet(c) => Box::new(et_pecnet::EtPecnet::new(path, k, samples, c)),
+            Self::Lbebm(c) => Box::new(et_lbebm::EtLbebm::new(path, k, samples, c)),
+            Self::Implicit(c) => Box::new(et_implicit::EtImplicit::new(path, k, samples, c)),
         })
     }
 }

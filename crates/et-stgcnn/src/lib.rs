@@ -46,6 +46,16 @@ pub struct EtStgcnnConfig {
     pub n_txpcnn: usize,
 }
 
+impl EtStgcnnConfig {
+    /// Checks the sizes; the error names the offending field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.n_txpcnn < 2 {
+            return Err(format!("n_txpcnn = {}: at least 2 (the input and output layers)", self.n_txpcnn));
+        }
+        Ok(())
+    }
+}
+
 impl Default for EtStgcnnConfig {
     fn default() -> Self {
         Self { n_txpcnn: 5 }

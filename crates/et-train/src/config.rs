@@ -76,6 +76,11 @@ pub struct TrainConfig {
     /// The batching regime of ET-space training; unset takes the backbone's (reference §4.2).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub batching: Option<Batching>,
+    /// Early stopping (not in the reference, which always trains `num_epochs`): stop once this
+    /// many epochs have passed without a strict improvement of the validation metric. Unset
+    /// trains every epoch.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub patience: Option<usize>,
     /// The backbone's own sizes, tagged by its name (`{"sgcn": {...}}`); unset takes the
     /// reference sizes of `baseline`.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -113,6 +118,7 @@ impl Default for TrainConfig {
             data_dir: None,
             batching: None,
             backbone: None,
+            patience: None,
         }
     }
 }
@@ -168,6 +174,9 @@ impl TrainConfig {
         if self.num_samples == 0 || self.batch_size == 0 || self.num_epochs == 0 || self.lr_schd_step == 0 {
             return bad("num_samples, batch_size, num_epochs and lr_schd_step must be positive".into());
         }
+        if self.patience == Some(0) {
+            return bad("patience must be positive (unset trains every epoch)".into());
+        }
         if !(self.lr > 0.0 && self.weight_decay >= 0.0 && self.clip_grad.is_none_or(|c| c > 0.0)) {
             return bad("lr must be positive, weight_decay non-negative, clip_grad positive".into());
         }
@@ -202,6 +211,16 @@ impl TrainConfig {
     /// `static_dist`, or the dataset's official value.
     pub fn static_dist(&self) -> f64 {
         self.static_dist.unwrap_or_else(|| self.dataset().static_dist())
+    }
+
+    /// Whether a run with `epochs_done` epochs whose best was `best_epoch` stops here under
+    /// [`patience`](Self::patience): that many epochs since the best. A function of the record
+    /// alone, so a resumed run stops where an uninterrupted one would.
+    pub fn stops_early(&self, epochs_done: usize, best_epoch: Option<usize>) -> bool {
+        match (self.patience, best_epoch) {
+            (Some(patience), Some(best)) => epochs_done >= best + 1 + patience,
+            _ => false,
+        }
     }
 
     /// Learning rate of an epoch under the step schedule.
@@ -252,6 +271,16 @@ mod tests {
 
     fn et_stgcnn_sizes(n_txpcnn: usize) -> et_stgcnn::EtStgcnnConfig {
         et_stgcnn::EtStgcnnConfig { n_txpcnn }
+    }
+
+    #[test]
+    fn patience_stops_that_many_epochs_after_the_best() {
+        let config = TrainConfig { patience: Some(3), ..TrainConfig::default() };
+        // Best at epoch 4: epochs 5, 6, 7 bring no improvement, so the run stops after 8 epochs.
+        assert!(!config.stops_early(7, Some(4)));
+        assert!(config.stops_early(8, Some(4)));
+        assert!(!TrainConfig::default().stops_early(200, Some(4)));
+        assert!(TrainConfig { patience: Some(0), ..TrainConfig::default() }.validated().is_err());
     }
 
     #[test]

@@ -92,8 +92,10 @@ pub struct TrainSummary {
     pub best_val: f64,
     /// Epoch of the best checkpoint.
     pub best_epoch: usize,
-    /// Whether all `num_epochs` are done.
+    /// Whether all `num_epochs` are done, or the run stopped early under its `patience`.
     pub finished: bool,
+    /// Whether it stopped early under its `patience`.
+    pub stopped_early: bool,
     /// Seconds of training per epoch in this invocation (mean), without validation.
     pub train_seconds_per_epoch: f64,
 }
@@ -341,7 +343,11 @@ fn run_epochs(
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
     let bar = progress_bar(options.progress, config.num_epochs, start_epoch);
     let mut train_seconds = 0.0;
+    let best_epoch = |record: &Value| record["best_epoch"].as_u64().map(|e| e as usize);
     for epoch in start_epoch..last_epoch {
+        if config.stops_early(epoch, best_epoch(&record)) {
+            break;
+        }
         let started = Instant::now();
         let lr = config.lr_at(epoch);
         let EpochLoss { mean: loss, steps } = learner.train_epoch(epoch, lr)?;
@@ -389,12 +395,15 @@ fn run_epochs(
     }
     bar.finish_and_clear();
     let epochs = record["epochs_done"].as_u64().unwrap_or(0) as usize;
+    let trained = epochs.saturating_sub(start_epoch);
+    let stopped_early = epochs < config.num_epochs && config.stops_early(epochs, best_epoch(&record));
     Ok(TrainSummary {
         epochs,
         best_val: best,
-        best_epoch: record["best_epoch"].as_u64().unwrap_or(0) as usize,
-        finished: epochs >= config.num_epochs,
-        train_seconds_per_epoch: train_seconds / (last_epoch.saturating_sub(start_epoch)).max(1) as f64,
+        best_epoch: best_epoch(&record).unwrap_or(0),
+        finished: epochs >= config.num_epochs || stopped_early,
+        stopped_early,
+        train_seconds_per_epoch: train_seconds / trained.max(1) as f64,
     })
 }
 

@@ -4,10 +4,15 @@
 //! The logic lives in the library crates; this binary picks the cells of each table, sets them
 //! beside the paper's numbers and writes `results/`.
 
+mod cells;
+mod paper;
 mod provenance;
 mod study;
 mod table1;
 mod table2;
+mod table3;
+
+use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +35,24 @@ enum Command {
         #[command(subcommand)]
         study: Study,
     },
+    /// Train and test one cell (`<backbone>-<et|euclidean>-<dataset>-s<seed>`), resuming it if
+    /// interrupted; what `--jobs` runs in a process of its own.
+    Cell(CellArgs),
+}
+
+#[derive(clap::Args)]
+struct CellArgs {
+    /// The cell, e.g. `sgcn-et-zara1-s0`.
+    name: String,
+    /// Epochs (default: the recipe's).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// The cells folder.
+    #[arg(long, default_value = "results/cells")]
+    cells_dir: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -47,6 +70,8 @@ enum Table {
     Table1(table1::Args),
     /// Table 2: backbones in Euclidean and ET space on ETH/UCY (resumable cells).
     Table2(table2::Args),
+    /// Table 3: the six ET backbones beside other methods on ETH/UCY (resumable cells).
+    Table3(table3::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -54,6 +79,11 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
+        Command::Reproduce { table: Table::Table3(args) } => table3::run(&args),
+        Command::Cell(args) => {
+            let cell = cells::Cell::parse(&args.name)?;
+            cells::run_cell(&cell, &args.cells_dir, args.epochs, &args.device)
+        }
         Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
         Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
     }

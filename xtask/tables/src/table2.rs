@@ -1,23 +1,27 @@
 //! Table 2: each backbone in Euclidean and in ET space on ETH/UCY. Every (backbone, space,
 //! dataset, seed) is a cell under `results/cells/`, trained resumably; finished cells are skipped.
+//! The report covers every Table 2 backbone and every finished seed on disk, whatever this
+//! invocation trained.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
-use anyhow::{Context, Result, bail};
-use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
+use anyhow::{Result, bail};
+use et_train::{Space, write_file_atomic};
 use serde_json::{Value, json};
 
+use crate::cells::{
+    Cell, check_backbones, check_datasets, list_missing, mean_std, parse_spaces, run_missing, space_name,
+};
+use crate::paper::{self, SCENES};
 use crate::provenance::provenance;
-use et_train::write_file_atomic;
 
 /// Options of `cargo xtask reproduce table2`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Backbone.
-    #[arg(long, default_value = "stgcnn")]
-    backbone: String,
+    /// Backbones to train, comma-separated (stgcnn, sgcn, pecnet, agentformer).
+    #[arg(long, value_delimiter = ',', default_value = "stgcnn")]
+    backbone: Vec<String>,
     /// Scenes, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "eth,hotel,univ,zara1,zara2")]
     datasets: Vec<String>,
@@ -27,10 +31,14 @@ pub struct Args {
     /// Epochs per cell (default: the recipe's, 256 in ET space and 250 for Euclidean STGCNN).
     #[arg(long)]
     epochs: Option<usize>,
-    /// Seeds, comma-separated.
+    /// Seeds to train, comma-separated (the report shows every finished seed).
     #[arg(long, value_delimiter = ',', default_value = "0")]
     seeds: Vec<u64>,
-    /// Cells trained at once (each on one thread).
+    /// Early stopping after this many epochs without improvement (a recorded recipe change: the
+    /// cells are named `…-p<P>` and footnoted in the table); unset trains every epoch.
+    #[arg(long)]
+    patience: Option<usize>,
+    /// Cells trained at once (each in its own process, on one thread).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
     /// cpu, or cuda where a CUDA libtorch and a GPU exist.
@@ -39,263 +47,224 @@ pub struct Args {
     /// Only print the table from the finished cells.
     #[arg(long)]
     report_only: bool,
+    /// Print one self-contained command per cell asked for that has not finished (for a
+    /// scheduler to run anywhere; cells merge by their folders), then stop.
+    #[arg(long)]
+    list_cells: bool,
     /// Where cells and the table go.
     #[arg(long, default_value = "results")]
     out_dir: PathBuf,
 }
 
-/// One row of the paper's Table 2, STGCNN columns: Euclidean and ET [ADE, FDE, TCC, COL] and the
-/// printed Gain (in %, as printed: it was computed from unrounded FDEs).
-struct PaperRow {
-    scene: &'static str,
-    euclidean: [f64; 4],
-    et: [f64; 4],
-    gain: f64,
-}
-
-const PAPER_STGCNN: [PaperRow; 6] = [
-    PaperRow { scene: "eth", euclidean: [0.650, 1.097, 0.510, 1.804], et: [0.365, 0.582, 0.471, 1.050], gain: 46.9 },
-    PaperRow { scene: "hotel", euclidean: [0.496, 0.858, 0.270, 3.936], et: [0.147, 0.220, 0.272, 1.700], gain: 74.3 },
-    PaperRow { scene: "univ", euclidean: [0.441, 0.798, 0.637, 9.691], et: [0.246, 0.427, 0.751, 8.548], gain: 46.5 },
-    PaperRow { scene: "zara1", euclidean: [0.341, 0.532, 0.710, 2.528], et: [0.217, 0.393, 0.808, 1.396], gain: 26.1 },
-    PaperRow { scene: "zara2", euclidean: [0.305, 0.482, 0.394, 7.150], et: [0.168, 0.290, 0.645, 6.212], gain: 39.7 },
-    PaperRow { scene: "avg", euclidean: [0.447, 0.753, 0.504, 5.022], et: [0.229, 0.383, 0.589, 3.781], gain: 49.2 },
-];
-
-/// How far our ADE and FDE may be from the paper's (metres): the acceptance band of the STGCNN
+/// How far our ADE and FDE may be from the paper's (metres): the acceptance band of the
 /// reproduction in each space.
 fn tolerance(space: &str) -> f64 {
     if space == "et" { 0.02 } else { 0.05 }
 }
 
-#[derive(Clone)]
-struct Cell {
-    backbone: String,
-    space: Space,
-    dataset: String,
-    seed: u64,
-}
+/// The backbones of the paper's Table 2, in its order.
+const TABLE2_BACKBONES: [&str; 4] = ["stgcnn", "sgcn", "pecnet", "agentformer"];
 
-impl Cell {
-    fn name(&self) -> String {
-        let space = match self.space {
-            Space::Et => "et",
-            Space::Euclidean => "euclidean",
-        };
-        format!("{}-{space}-{}-s{}", self.backbone, self.dataset, self.seed)
-    }
-
-    fn config(&self, epochs: Option<usize>) -> TrainConfig {
-        let mut config = match self.space {
-            Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
-            Space::Euclidean => TrainConfig::euclidean_stgcnn(&self.dataset),
-        };
-        config.baseline = self.backbone.clone();
-        config.seed = self.seed;
-        if let Some(epochs) = epochs {
-            config.num_epochs = epochs;
-        }
-        config
-    }
-}
-
-/// Runs every missing cell, then prints and writes the table.
+/// Trains every missing cell asked for, then prints and writes the table.
 pub fn run(args: &Args) -> Result<()> {
-    let spaces = match args.space.as_str() {
-        "et" => vec![Space::Et],
-        "euclidean" => vec![Space::Euclidean],
-        "both" => vec![Space::Euclidean, Space::Et],
-        other => bail!("--space {other:?}: expected et, euclidean or both"),
-    };
+    check_backbones(&args.backbone)?;
+    check_datasets(&args.datasets)?;
+    let spaces = parse_spaces(&args.space)?;
     let mut cells = Vec::new();
-    for dataset in &args.datasets {
-        for &space in &spaces {
-            for &seed in &args.seeds {
-                cells.push(Cell { backbone: args.backbone.clone(), space, dataset: dataset.clone(), seed });
+    for backbone in &args.backbone {
+        if !TABLE2_BACKBONES.contains(&backbone.as_str()) {
+            bail!("--backbone {backbone}: not in Table 2 (its backbones are {TABLE2_BACKBONES:?}); see table3");
+        }
+        for dataset in &args.datasets {
+            for &space in &spaces {
+                for &seed in &args.seeds {
+                    cells.push(Cell {
+                        backbone: backbone.clone(),
+                        space,
+                        dataset: dataset.clone(),
+                        seed,
+                        patience: args.patience,
+                    });
+                }
             }
         }
+    }
+    // Every cell's recipe is checked before any training starts.
+    for cell in &cells {
+        cell.config(args.epochs)?;
     }
     let cells_dir = args.out_dir.join("cells");
+    if args.list_cells {
+        return list_missing(&cells, &cells_dir, args.epochs, &args.device);
+    }
     if !args.report_only {
-        let queue = Mutex::new(cells.clone().into_iter());
-        let failures = Mutex::new(Vec::new());
-        std::thread::scope(|scope| {
-            for _ in 0..args.jobs.max(1) {
-                scope.spawn(|| {
-                    loop {
-                        // Bound first: a guard in the `while let` scrutinee would live through the
-                        // whole cell and serialise the jobs.
-                        let next = queue.lock().expect("queue").next();
-                        let Some(cell) = next else { break };
-                        if let Err(e) = run_cell(&cell, &cells_dir, args.epochs, &args.device) {
-                            eprintln!("{}: {e:#}", cell.name());
-                            failures.lock().expect("failures").push(cell.name());
-                        }
-                    }
-                });
-            }
-        });
-        let failures = failures.into_inner().expect("failures");
+        let failures = run_missing(&cells, &cells_dir, args.epochs, &args.device, args.jobs);
         if !failures.is_empty() {
             eprintln!("cells that failed: {failures:?}");
         }
     }
-    report(&cells, &cells_dir, &args.out_dir)
+    report(&cells_dir, &args.out_dir)
 }
 
-fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
-    let device = et_train::device(device)?;
-    let dir = cells_dir.join(cell.name());
-    let result = dir.join("cell.json");
-    let config = cell.config(epochs);
-    if let Ok(text) = std::fs::read_to_string(&result) {
-        let done: Value = serde_json::from_str(&text).with_context(|| format!("{}", result.display()))?;
-        if done["epochs"].as_u64() == Some(config.num_epochs as u64) {
-            eprintln!("{}: finished earlier, skipped", cell.name());
-            return Ok(());
-        }
-    }
-    eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
-    let options = RunOptions { device, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
-    let summary = train(&config, &dir.join("run"), &options)?;
-    let trained = load_trained(&dir.join("run/best"), device)?;
-    let metrics = trained.test(None)?.mean();
-    let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
-    let history = record["history"].as_array().cloned().unwrap_or_default();
-    let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
-    let wall_s = seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0);
-    let value = json!({
-        "backbone": cell.backbone, "space": if cell.space == Space::Et { "et" } else { "euclidean" },
-        "dataset": cell.dataset, "seed": cell.seed, "epochs": summary.epochs,
-        "best_epoch": summary.best_epoch, "best_val": summary.best_val,
-        "ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
-        "jade": metrics.jade, "jfde": metrics.jfde,
-        "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
-        "wall_s": wall_s,
-        "invocations": record["invocations"],
-        "config": serde_json::to_value(&config)?,
-        "provenance": provenance(wall_s, json!({})),
-    });
-    let commit = value["provenance"]["commit"].clone();
-    let mut value = value;
-    value["commit"] = commit;
-    write_file_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    eprintln!(
-        "{}: ADE {:.3} FDE {:.3} TCC {:.3} COL {:.3}",
-        cell.name(),
-        metrics.ade,
-        metrics.fde,
-        metrics.tcc,
-        metrics.col
-    );
-    Ok(())
-}
-
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var.sqrt())
-}
-
-fn report(cells: &[Cell], cells_dir: &Path, out_dir: &Path) -> Result<()> {
+/// Every finished cell of the given backbones on the five scenes, any seed, in name order.
+pub fn finished_cells(cells_dir: &Path, backbones: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
-    for cell in cells {
-        if let Ok(text) = std::fs::read_to_string(cells_dir.join(cell.name()).join("cell.json")) {
-            finished.push(serde_json::from_str::<Value>(&text)?);
+    let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
+    let mut names: Vec<String> = entries.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect();
+    names.sort();
+    for name in names {
+        let Ok(cell) = Cell::parse(&name) else { continue };
+        if backbones.contains(&cell.backbone.as_str()) && SCENES.contains(&cell.dataset.as_str()) {
+            if let Some(value) = cell.finished(cells_dir)? {
+                finished.push(value);
+            }
         }
     }
-    // (dataset, space) → metric → values over seeds.
-    let mut groups: BTreeMap<(String, String), Vec<&Value>> = BTreeMap::new();
-    for c in &finished {
-        let key = (c["dataset"].as_str().unwrap_or("").to_string(), c["space"].as_str().unwrap_or("").to_string());
-        groups.entry(key).or_default().push(c);
+    Ok(finished)
+}
+
+/// Finished cells grouped by `(backbone, dataset, space)`.
+pub struct Finished<'a> {
+    groups: BTreeMap<(String, String, String), Vec<&'a Value>>,
+}
+
+impl<'a> Finished<'a> {
+    /// Groups cell records.
+    pub fn new(cells: &'a [Value]) -> Self {
+        let mut groups: BTreeMap<(String, String, String), Vec<&Value>> = BTreeMap::new();
+        for c in cells {
+            let text = |k: &str| c[k].as_str().unwrap_or("").to_string();
+            groups.entry((text("backbone"), text("dataset"), text("space"))).or_default().push(c);
+        }
+        Self { groups }
     }
-    let scenes: Vec<&str> = PAPER_STGCNN.iter().map(|r| r.scene).filter(|s| *s != "avg").collect();
-    // Mean and std over seeds; "avg" is the mean of the five scenes' means, once all five exist.
-    let metric = |ds: &str, space: &str, m: &str| -> Option<(f64, f64, usize)> {
-        if ds == "avg" {
-            let means: Option<Vec<f64>> = scenes
+
+    /// Whether any finished cell of the group stopped early under a patience (footnoted ‡).
+    pub fn early_stopped(&self, backbone: &str, dataset: &str, space: &str) -> bool {
+        let key = (backbone.to_string(), dataset.to_string(), space.to_string());
+        self.groups.get(&key).is_some_and(|cs| cs.iter().any(|c| !c["patience"].is_null()))
+    }
+
+    fn values(&self, backbone: &str, dataset: &str, space: &str, metric: &str) -> Vec<f64> {
+        let key = (backbone.to_string(), dataset.to_string(), space.to_string());
+        self.groups.get(&key).map_or(Vec::new(), |cs| cs.iter().filter_map(|c| c[metric].as_f64()).collect())
+    }
+
+    /// Mean, std and count over seeds; "avg" is the mean of the five scenes' means, once all five
+    /// exist.
+    pub fn metric(&self, backbone: &str, dataset: &str, space: &str, metric: &str) -> Option<(f64, f64, usize)> {
+        if dataset == "avg" {
+            let means: Option<Vec<f64>> = SCENES
                 .iter()
-                .map(|s| groups.get(&(s.to_string(), space.to_string())))
-                .map(|cs| {
-                    let values: Vec<f64> = cs?.iter().filter_map(|c| c[m].as_f64()).collect();
+                .map(|s| {
+                    let values = self.values(backbone, s, space, metric);
                     (!values.is_empty()).then(|| mean_std(&values).0)
                 })
                 .collect();
             return means.map(|v| (v.iter().sum::<f64>() / v.len() as f64, 0.0, 1));
         }
-        let cs = groups.get(&(ds.to_string(), space.to_string()))?;
-        let values: Vec<f64> = cs.iter().filter_map(|c| c[m].as_f64()).collect();
+        let values = self.values(backbone, dataset, space, metric);
         (!values.is_empty()).then(|| {
             let (mean, std) = mean_std(&values);
             (mean, std, values.len())
         })
-    };
+    }
+}
+
+/// The table of the cell records themselves (epochs, cost, commit).
+pub fn cells_table(finished: &[Value]) -> String {
     let mut md = String::from(
-        "# Table 2 (STGCNN): ours beside the paper's\n\nEach cell: ours (± std over seeds when several) / paper. \
+        "\n| cell | epochs | best epoch | s per training epoch | wall (h) | commit |\n|---|---|---|---|---|---|\n",
+    );
+    let mut hours = 0.0;
+    for c in finished {
+        let wall = c["wall_s"].as_f64().unwrap_or(0.0) / 3600.0;
+        hours += wall;
+        md += &format!(
+            "| {}-{}-{}-s{} | {} | {} | {:.2} | {:.2} | {} |\n",
+            c["backbone"].as_str().unwrap_or(""),
+            c["space"].as_str().unwrap_or(""),
+            c["dataset"].as_str().unwrap_or(""),
+            c["seed"],
+            c["epochs"],
+            c["best_epoch"],
+            c["train_seconds_per_epoch"].as_f64().unwrap_or(0.0),
+            wall,
+            c["commit"].as_str().unwrap_or("").get(..10).unwrap_or(""),
+        );
+    }
+    md + &format!("\nCPU time of the finished cells: {hours:.2} h (one thread each).\n")
+}
+
+fn report(cells_dir: &Path, out_dir: &Path) -> Result<()> {
+    let finished = finished_cells(cells_dir, &TABLE2_BACKBONES)?;
+    let data = Finished::new(&finished);
+    let mut md = String::from(
+        "# Table 2: ours beside the paper's (ETH/UCY)\n\nEach cell: ours (± std over seeds when several) / paper. \
          Gain = FDE improvement of ET over Euclidean. Δ = ours − paper for ADE and FDE; ✓ within the \
          acceptance band (±0.02 m in ET space, ±0.05 m in Euclidean space). AVG = mean of the five \
-         scenes, shown once all five are finished.\n\n\
-         | scene | space | ADE | FDE | TCC | COL | Gain | Δ ADE, Δ FDE |\n|---|---|---|---|---|---|---|---|\n",
+         scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
+         scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
+         docs/early-stopping.md), not the reference's 256 epochs.\n",
     );
-    for row in &PAPER_STGCNN {
-        let ds = row.scene;
-        for (space, paper) in [("euclidean", row.euclidean), ("et", row.et)] {
-            let mut line = format!("| {} | {space} |", ds.to_uppercase());
-            for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
-                line += &match metric(ds, space, m) {
-                    Some((mean, std, n)) if n > 1 => format!(" {mean:.3} ± {std:.3} / {:.3} |", paper[i]),
-                    Some((mean, _, _)) => format!(" {mean:.3} / {:.3} |", paper[i]),
-                    None => format!(" — / {:.3} |", paper[i]),
-                };
+    let mut missing = Vec::new();
+    for backbone in TABLE2_BACKBONES {
+        let entry = et_registry::entry(backbone)?;
+        let rows = paper::table2(backbone).expect("every Table 2 backbone has paper rows");
+        md += &format!(
+            "\n## {}\n\n| scene | space | ADE | FDE | TCC | COL | Gain | Δ ADE, Δ FDE |\n|---|---|---|---|---|---|---|---|\n",
+            entry.title
+        );
+        for row in rows {
+            for (space, paper) in [(Space::Euclidean, row.euclidean), (Space::Et, row.et)] {
+                let space = space_name(space);
+                if row.scene != "avg" && data.metric(backbone, row.scene, space, "ade").is_none() {
+                    missing.push(format!("{backbone}-{space}-{}-s0", row.scene));
+                }
+                md += &table2_line(&data, backbone, row.scene, space, &paper, row.gain);
             }
-            line += &if space == "et" {
-                match (metric(ds, "euclidean", "fde"), metric(ds, "et", "fde")) {
-                    (Some(e), Some(t)) => format!(" {:.1}% / {:.1}% |", 100.0 * (e.0 - t.0) / e.0, row.gain),
-                    _ => format!(" — / {:.1}% |", row.gain),
-                }
-            } else {
-                " |".to_string()
-            };
-            let band = tolerance(space);
-            line += &match (metric(ds, space, "ade"), metric(ds, space, "fde")) {
-                (Some(a), Some(f)) => {
-                    let (da, df) = (a.0 - paper[0], f.0 - paper[1]);
-                    let mark = |d: f64| if d.abs() <= band { "✓" } else { "✗" };
-                    format!(" {da:+.3} {}, {df:+.3} {} |", mark(da), mark(df))
-                }
-                _ => " |".to_string(),
-            };
-            md += &line;
-            md += "\n";
         }
     }
-    md += &format!("\n{} of {} cells finished.\n", finished.len(), cells.len());
+    md += &format!("\n{} cells finished.\n", finished.len());
+    if !missing.is_empty() {
+        md += &format!("\nMissing (no seed finished yet): {}.\n", missing.join(", "));
+    }
     if !finished.is_empty() {
-        md +=
-            "\n| cell | epochs | best epoch | s per training epoch | wall (h) | commit |\n|---|---|---|---|---|---|\n";
-        let mut hours = 0.0;
-        for c in &finished {
-            let wall = c["wall_s"].as_f64().unwrap_or(0.0) / 3600.0;
-            hours += wall;
-            md += &format!(
-                "| {}-{}-{}-s{} | {} | {} | {:.2} | {:.2} | {} |\n",
-                c["backbone"].as_str().unwrap_or(""),
-                c["space"].as_str().unwrap_or(""),
-                c["dataset"].as_str().unwrap_or(""),
-                c["seed"],
-                c["epochs"],
-                c["best_epoch"],
-                c["train_seconds_per_epoch"].as_f64().unwrap_or(0.0),
-                wall,
-                c["commit"].as_str().unwrap_or("").get(..10).unwrap_or(""),
-            );
-        }
-        md += &format!("\nCPU time of the finished cells: {hours:.2} h (one thread each).\n");
+        md += &cells_table(&finished);
     }
     println!("{md}");
-    let value = json!({"cells": finished, "provenance": provenance(0.0, json!({}))});
+    let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
     write_file_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     Ok(write_file_atomic(&out_dir.join("table2.md"), md.as_bytes())?)
+}
+
+/// One scene × space line of a backbone's section.
+fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper: &[f64; 4], gain: f64) -> String {
+    let mark = if data.early_stopped(backbone, ds, space) { " ‡" } else { "" };
+    let mut line = format!("| {}{mark} | {space} |", ds.to_uppercase());
+    for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
+        line += &match data.metric(backbone, ds, space, m) {
+            Some((mean, std, n)) if n > 1 => format!(" {mean:.3} ± {std:.3} / {:.3} |", paper[i]),
+            Some((mean, _, _)) => format!(" {mean:.3} / {:.3} |", paper[i]),
+            None => format!(" — / {:.3} |", paper[i]),
+        };
+    }
+    line += &if space == "et" {
+        match (data.metric(backbone, ds, "euclidean", "fde"), data.metric(backbone, ds, "et", "fde")) {
+            (Some(e), Some(t)) => format!(" {:.1}% / {gain:.1}% |", 100.0 * (e.0 - t.0) / e.0),
+            _ => format!(" — / {gain:.1}% |"),
+        }
+    } else {
+        " |".to_string()
+    };
+    let band = tolerance(space);
+    line += &match (data.metric(backbone, ds, space, "ade"), data.metric(backbone, ds, space, "fde")) {
+        (Some(a), Some(f)) => {
+            let (da, df) = (a.0 - paper[0], f.0 - paper[1]);
+            let mark = |d: f64| if d.abs() <= band { "✓" } else { "✗" };
+            format!(" {da:+.3} {}, {df:+.3} {} |", mark(da), mark(df))
+        }
+        _ => " |".to_string(),
+    };
+    line + "\n"
 }

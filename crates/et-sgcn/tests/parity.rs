@@ -1,0 +1,66 @@
+//! ET-SGCN against the official code's tensors (`tests/fixtures/parity/sgcn`, README there).
+
+use et_model::EigenTrajectory;
+use et_parity::{Comparison, Fixture, Report, check_model};
+use et_sgcn::{EtSgcn, SceneGraph, SgcnConfig};
+use tch::Device;
+use tch::nn::VarStore;
+
+fn official_sgcn(fixture: &Fixture) -> (VarStore, EtSgcn) {
+    let mut vars = VarStore::new(Device::Cpu);
+    let backbone = EtSgcn::new(&vars.root(), 6, 20, &SgcnConfig::default());
+    // Every official module is called, so all are built.
+    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
+    (vars, backbone)
+}
+
+#[test]
+fn et_sgcn_matches_the_official_forward_loss_and_gradients() {
+    let fixture = Fixture::load("sgcn").expect("fixture");
+    let (vars, backbone) = official_sgcn(&fixture);
+    let model = EigenTrajectory {
+        state: fixture.et_state().expect("state"),
+        backbone: Box::new(backbone),
+        device: Device::Cpu,
+    };
+    let report = check_model(&fixture, &model, &vars).expect("parity run");
+    report.assert_passed();
+}
+
+#[test]
+fn every_sgcn_intermediate_matches_the_official_hooks() {
+    let fixture = Fixture::load("sgcn").expect("fixture");
+    let (_vars, backbone) = official_sgcn(&fixture);
+    let x = fixture.io("hook.X").expect("X");
+    let mut report = Report::default();
+
+    let graph = SceneGraph::of(x);
+    for (name, ours) in [
+        ("hook.pre.v", &graph.v),
+        ("hook.pre.identity0", &graph.identity_spatial),
+        ("hook.pre.identity1", &graph.identity_temporal),
+    ] {
+        report.extend([fixture.compare(name, ours).expect("compare")]);
+    }
+
+    let (out, traced) = tch::no_grad(|| backbone.forward_traced(x)).expect("forward");
+    report.extend([fixture.compare("hook.raw_out", &out).expect("compare")]);
+    let hooks: Vec<&str> = fixture.io_names().filter(|n| n.starts_with("hook.bb.")).collect();
+    for name in &hooks {
+        let path = name.trim_start_matches("hook.bb.");
+        report.extend([match traced.get(path) {
+            Some(ours) => fixture.compare(name, ours).expect("compare"),
+            None => Comparison {
+                name: format!("{name} (not traced)"),
+                max_diff: f64::INFINITY,
+                tolerance: Some(0.0),
+                shape_ok: false,
+            },
+        }]);
+    }
+    // Every traced tensor is an official hook (no names invented on our side).
+    for path in traced.keys() {
+        assert!(hooks.contains(&format!("hook.bb.{path}").as_str()), "{path} is traced but has no official hook");
+    }
+    report.assert_passed();
+}

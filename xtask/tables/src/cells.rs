@@ -1,0 +1,279 @@
+//! Cells: one trained and tested (backbone, space, dataset, seed) under `results/cells/<name>/`,
+//! shared by every table that reports it (Table 2's ET cells are Table 3's). A cell trains
+//! resumably; a finished one (`cell.json` with all its epochs) is skipped.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail};
+use et_train::{RunOptions, Space, TrainConfig, load_trained, train, write_file_atomic};
+use serde_json::{Value, json};
+
+use crate::provenance::provenance;
+
+/// One cell.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cell {
+    /// A registered backbone.
+    pub backbone: String,
+    /// ET or the original model.
+    pub space: Space,
+    /// eth … zara2.
+    pub dataset: String,
+    /// Training seed.
+    pub seed: u64,
+    /// Early stopping (a recorded recipe change, named in the cell: `…-p<P>`); `None` trains the
+    /// reference's every epoch.
+    pub patience: Option<usize>,
+}
+
+/// `et` or `euclidean`.
+pub fn space_name(space: Space) -> &'static str {
+    match space {
+        Space::Et => "et",
+        Space::Euclidean => "euclidean",
+    }
+}
+
+/// The spaces a `--space` option names.
+pub fn parse_spaces(name: &str) -> Result<Vec<Space>> {
+    Ok(match name {
+        "et" => vec![Space::Et],
+        "euclidean" => vec![Space::Euclidean],
+        "both" => vec![Space::Euclidean, Space::Et],
+        other => bail!("--space {other:?}: expected et, euclidean or both"),
+    })
+}
+
+/// Checks backbone names against the registry (an unknown name is an error listing the valid
+/// ones).
+pub fn check_backbones(names: &[String]) -> Result<()> {
+    for name in names {
+        et_registry::entry(name)?;
+    }
+    Ok(())
+}
+
+/// Checks dataset names.
+pub fn check_datasets(names: &[String]) -> Result<()> {
+    for name in names {
+        name.parse::<et_data::Dataset>().map_err(|e| anyhow::anyhow!("--datasets: {e}"))?;
+    }
+    Ok(())
+}
+
+impl Cell {
+    /// `<backbone>-<space>-<dataset>-s<seed>[-p<patience>]`, the cell's folder name.
+    pub fn name(&self) -> String {
+        let patience = self.patience.map_or(String::new(), |p| format!("-p{p}"));
+        format!("{}-{}-{}-s{}{patience}", self.backbone, space_name(self.space), self.dataset, self.seed)
+    }
+
+    /// Inverse of [`Cell::name`], checking each part.
+    pub fn parse(name: &str) -> Result<Self> {
+        let parts: Vec<&str> = name.split('-').collect();
+        let (backbone, space, dataset, seed, patience) = match parts[..] {
+            [backbone, space, dataset, seed] => (backbone, space, dataset, seed, None),
+            [backbone, space, dataset, seed, patience] => (backbone, space, dataset, seed, Some(patience)),
+            _ => bail!("cell {name:?}: expected <backbone>-<et|euclidean>-<dataset>-s<seed>[-p<patience>]"),
+        };
+        let patience = patience
+            .map(|p| {
+                let value = p.strip_prefix('p').and_then(|p| p.parse::<usize>().ok()).filter(|&p| p > 0);
+                value.with_context(|| format!("cell {name:?}: {p:?} is not p<positive integer>"))
+            })
+            .transpose()?;
+        et_registry::entry(backbone)?;
+        let space = match space {
+            "et" => Space::Et,
+            "euclidean" => Space::Euclidean,
+            other => bail!("cell {name:?}: space {other:?} is neither et nor euclidean"),
+        };
+        check_datasets(&[dataset.to_string()])?;
+        let seed = seed
+            .strip_prefix('s')
+            .and_then(|s| s.parse().ok())
+            .with_context(|| format!("cell {name:?}: seed {seed:?} is not s<integer>"))?;
+        Ok(Self { backbone: backbone.into(), space, dataset: dataset.into(), seed, patience })
+    }
+
+    /// The training recipe of this cell: the reference's for the backbone in ET space, the
+    /// original's in Euclidean space; `epochs` overrides the epoch count.
+    pub fn config(&self, epochs: Option<usize>) -> Result<TrainConfig> {
+        let mut config = match self.space {
+            Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
+            Space::Euclidean => TrainConfig::euclidean_stgcnn(&self.dataset),
+        };
+        config.baseline = self.backbone.clone();
+        config.seed = self.seed;
+        config.patience = self.patience;
+        if let Some(epochs) = epochs {
+            config.num_epochs = epochs;
+        }
+        config.validated().with_context(|| format!("cell {}", self.name()))
+    }
+
+    /// Whether the cell finished with the epochs its recipe (and `epochs`) asks for, or stopped
+    /// early under its patience.
+    pub fn is_done(&self, cells_dir: &Path, epochs: Option<usize>) -> Result<bool> {
+        let wanted = self.config(epochs)?.num_epochs as u64;
+        Ok(self.finished(cells_dir)?.is_some_and(|done| {
+            done["epochs"].as_u64() == Some(wanted) || (self.patience.is_some() && done["stopped_early"] == true)
+        }))
+    }
+
+    /// The cell's result, if it finished.
+    pub fn finished(&self, cells_dir: &Path) -> Result<Option<Value>> {
+        let path = cells_dir.join(self.name()).join("cell.json");
+        match std::fs::read_to_string(&path) {
+            Ok(text) => Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e).with_context(|| format!("{}", path.display())),
+        }
+    }
+}
+
+/// The command that runs one cell on its own, as `--jobs` > 1 does (one process per cell, so that
+/// no two cells share libtorch's global generator, e.g. AgentFormer's dropout).
+pub fn cell_command(cell: &Cell, epochs: Option<usize>, device: &str, cells_dir: &Path) -> String {
+    let epochs = epochs.map_or(String::new(), |e| format!(" --epochs {e}"));
+    format!("cargo xtask cell {} --device {device} --cells-dir {}{epochs}", cell.name(), cells_dir.display())
+}
+
+/// Prints [`cell_command`] for every cell that has not finished.
+pub fn list_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+    for cell in cells {
+        let done = cell
+            .finished(cells_dir)?
+            .is_some_and(|d| Some(d["epochs"].as_u64()) == Some(cell.config(epochs).ok().map(|c| c.num_epochs as u64)));
+        if !done {
+            println!("{}", cell_command(cell, epochs, device, cells_dir));
+        }
+    }
+    Ok(())
+}
+
+/// Trains and tests every cell that has not finished: in this process with `jobs` = 1, else
+/// one child process per cell, `jobs` at a time. Returns the names of the cells that failed.
+pub fn run_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str, jobs: usize) -> Vec<String> {
+    let queue = Mutex::new(cells.iter());
+    let failures = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1) {
+            scope.spawn(|| {
+                loop {
+                    // Bound first: a guard in the `while let` scrutinee would live through the
+                    // whole cell and serialise the jobs.
+                    let next = queue.lock().expect("queue").next();
+                    let Some(cell) = next else { break };
+                    let outcome = if jobs <= 1 {
+                        run_cell(cell, cells_dir, epochs, device)
+                    } else {
+                        run_cell_process(cell, cells_dir, epochs, device)
+                    };
+                    if let Err(e) = outcome {
+                        eprintln!("{}: {e:#}", cell.name());
+                        failures.lock().expect("failures").push(cell.name());
+                    }
+                }
+            });
+        }
+    });
+    failures.into_inner().expect("failures")
+}
+
+fn run_cell_process(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+    let mut command = std::process::Command::new(std::env::current_exe()?);
+    command.args(["cell", &cell.name(), "--device", device, "--cells-dir"]).arg(cells_dir);
+    if let Some(epochs) = epochs {
+        command.args(["--epochs", &epochs.to_string()]);
+    }
+    let status = command.status().with_context(|| format!("starting {}", cell.name()))?;
+    if !status.success() {
+        bail!("the cell's process exited with {status}");
+    }
+    Ok(())
+}
+
+/// Trains (or resumes) one cell, tests its best checkpoint and writes `cell.json`; a finished
+/// cell is skipped.
+pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+    let device = et_train::device(device)?;
+    let dir = cells_dir.join(cell.name());
+    let config = cell.config(epochs)?;
+    if cell.is_done(cells_dir, epochs)? {
+        eprintln!("{}: finished earlier, skipped", cell.name());
+        return Ok(());
+    }
+    eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
+    let options = RunOptions { device, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
+    let summary = train(&config, &dir.join("run"), &options)?;
+    let trained = load_trained(&dir.join("run/best"), device)?;
+    let metrics = trained.test(None)?.mean();
+    let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
+    let history = record["history"].as_array().cloned().unwrap_or_default();
+    let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
+    let wall_s = seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0);
+    let mut value = json!({
+        "backbone": cell.backbone, "space": space_name(cell.space),
+        "dataset": cell.dataset, "seed": cell.seed, "epochs": summary.epochs,
+        "best_epoch": summary.best_epoch, "best_val": summary.best_val,
+        "patience": cell.patience, "stopped_early": summary.stopped_early,
+        "ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
+        "jade": metrics.jade, "jfde": metrics.jfde,
+        "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
+        "wall_s": wall_s,
+        "invocations": record["invocations"],
+        "config": serde_json::to_value(&config)?,
+        "provenance": provenance(wall_s, json!({})),
+    });
+    value["commit"] = value["provenance"]["commit"].clone();
+    write_file_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    eprintln!(
+        "{}: ADE {:.3} FDE {:.3} TCC {:.3} COL {:.3}",
+        cell.name(),
+        metrics.ade,
+        metrics.fde,
+        metrics.tcc,
+        metrics.col
+    );
+    Ok(())
+}
+
+/// Mean and sample standard deviation.
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_names_round_trip_and_bad_parts_are_named() {
+        let cell = Cell {
+            backbone: "stgcnn".into(),
+            space: Space::Euclidean,
+            dataset: "zara2".into(),
+            seed: 3,
+            patience: None,
+        };
+        assert_eq!(Cell::parse(&cell.name()).expect("parses"), cell);
+        let stopped = Cell { patience: Some(20), space: Space::Et, ..cell };
+        assert_eq!(stopped.name(), "stgcnn-et-zara2-s3-p20");
+        assert_eq!(Cell::parse(&stopped.name()).expect("parses"), stopped);
+        for (bad, part) in [
+            ("stgcn-et-eth-s0", "stgcn"),
+            ("stgcnn-eu-eth-s0", "eu"),
+            ("stgcnn-et-eth-0", "0"),
+            ("stgcnn-et-eth-s0-p0", "p0"),
+            ("stgcnn-et-eth", "expected"),
+        ] {
+            let error = format!("{:#}", Cell::parse(bad).expect_err(bad));
+            assert!(error.contains(part), "{error}");
+        }
+    }
+}

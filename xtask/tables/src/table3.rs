@@ -1,0 +1,130 @@
+//! Table 3: the six EigenTrajectory rows on ETH/UCY (ADE/FDE, AVG over the five scenes) beside
+//! the paper's, with the other methods' rows quoted from the paper and marked as quoted. The ET
+//! cells are the same `results/cells/<backbone>-et-<scene>-s<seed>` as Table 2's.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use et_train::{Space, write_file_atomic};
+use serde_json::json;
+
+use crate::cells::{Cell, check_backbones, list_missing, run_missing};
+use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
+use crate::provenance::provenance;
+use crate::table2::{Finished, cells_table, finished_cells};
+
+/// Options of `cargo xtask reproduce table3`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// ET backbones to train, comma-separated (default: all six; the report shows every one).
+    #[arg(long, value_delimiter = ',', default_value = "stgcnn,agentformer,implicit,sgcn,pecnet,lbebm")]
+    backbone: Vec<String>,
+    /// Epochs per cell (default: the reference's 256).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seeds to train, comma-separated (the report shows every finished seed).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    seeds: Vec<u64>,
+    /// Early stopping after this many epochs without improvement (a recorded recipe change: the
+    /// cells are named `…-p<P>` and footnoted in the table); unset trains every epoch.
+    #[arg(long)]
+    patience: Option<usize>,
+    /// Cells trained at once (each in its own process, on one thread).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Only print the table from the finished cells.
+    #[arg(long)]
+    report_only: bool,
+    /// Print one self-contained command per cell asked for that has not finished (for a
+    /// scheduler to run anywhere; cells merge by their folders), then stop.
+    #[arg(long)]
+    list_cells: bool,
+    /// Where cells and the table go.
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+}
+
+/// Trains every missing ET cell asked for, then prints and writes the table.
+pub fn run(args: &Args) -> Result<()> {
+    check_backbones(&args.backbone)?;
+    let mut cells = Vec::new();
+    for backbone in &args.backbone {
+        for dataset in SCENES {
+            for &seed in &args.seeds {
+                cells.push(Cell {
+                    backbone: backbone.clone(),
+                    space: Space::Et,
+                    dataset: dataset.into(),
+                    seed,
+                    patience: args.patience,
+                });
+            }
+        }
+    }
+    for cell in &cells {
+        cell.config(args.epochs)?;
+    }
+    let cells_dir = args.out_dir.join("cells");
+    if args.list_cells {
+        return list_missing(&cells, &cells_dir, args.epochs, &args.device);
+    }
+    if !args.report_only {
+        let failures = run_missing(&cells, &cells_dir, args.epochs, &args.device, args.jobs);
+        if !failures.is_empty() {
+            eprintln!("cells that failed: {failures:?}");
+        }
+    }
+    report(&cells_dir, &args.out_dir)
+}
+
+fn report(cells_dir: &Path, out_dir: &Path) -> Result<()> {
+    let backbones: Vec<&str> = TABLE3_ET.iter().map(|(b, _)| *b).collect();
+    let finished = finished_cells(cells_dir, &backbones)?;
+    let finished: Vec<_> = finished.into_iter().filter(|c| c["space"] == "et").collect();
+    let data = Finished::new(&finished);
+    let mut md = String::from(
+        "# Table 3: EigenTrajectory methods beside other stochastic models (ETH/UCY, ADE/FDE in m)\n\n\
+         Rows marked *quoted* are the paper's numbers for other methods, not ours. Each ET row shows \
+         ours (mean over finished seeds) / the paper's; AVG = mean of the five scenes, once all five \
+         are finished. † as in the paper: GitHub issues of the original code fixed. ‡: ours includes \
+         cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md).\n\n\
+         | model | source | ETH | HOTEL | UNIV | ZARA1 | ZARA2 | AVG |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for row in &TABLE3_QUOTED {
+        md += &format!("| {} | quoted |", row.method);
+        for (ade, fde) in row.values {
+            md += &format!(" {ade:.2}/{fde:.2} |");
+        }
+        md += "\n";
+    }
+    let mut missing = Vec::new();
+    for (backbone, row) in &TABLE3_ET {
+        md += &format!("| {} | ours / paper |", row.method);
+        for (scene, (ade, fde)) in SCENES.iter().chain(["avg"].iter()).zip(row.values) {
+            let ours = |m: &str| data.metric(backbone, scene, "et", m).map(|v| v.0);
+            let mark = if data.early_stopped(backbone, scene, "et") { "‡" } else { "" };
+            md += &match (ours("ade"), ours("fde")) {
+                (Some(a), Some(f)) => format!(" {a:.2}/{f:.2}{mark} / {ade:.2}/{fde:.2} |"),
+                _ => format!(" — / {ade:.2}/{fde:.2} |"),
+            };
+            if *scene != "avg" && ours("ade").is_none() {
+                missing.push(format!("{backbone}-et-{scene}-s0"));
+            }
+        }
+        md += "\n";
+    }
+    md += &format!("\n{} ET cells finished.\n", finished.len());
+    if !missing.is_empty() {
+        md += &format!("\nMissing (no seed finished yet): {}.\n", missing.join(", "));
+    }
+    if !finished.is_empty() {
+        md += &cells_table(&finished);
+    }
+    println!("{md}");
+    let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
+    write_file_atomic(&out_dir.join("table3.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    Ok(write_file_atomic(&out_dir.join("table3.md"), md.as_bytes())?)
+}
