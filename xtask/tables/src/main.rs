@@ -6,6 +6,7 @@
 
 mod cells;
 mod paper;
+mod patience;
 mod provenance;
 mod study;
 mod table1;
@@ -62,6 +63,8 @@ enum Study {
     Epochs(study::EpochsArgs),
     /// Train an ET cell again under another batching regime and test it beside the cell.
     Batching(study::BatchingArgs),
+    /// Replay early stopping on the finished cells' validation histories.
+    Patience(patience::Args),
 }
 
 #[derive(Subcommand)]
@@ -86,5 +89,6 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
         Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
+        Command::Study { study: Study::Patience(args) } => patience::run(&args),
     }
 }
