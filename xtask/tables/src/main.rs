@@ -4,6 +4,7 @@
 //! The logic lives in the library crates; this binary picks the cells of each table, sets them
 //! beside the paper's numbers and writes `results/`.
 
+mod bench;
 mod cells;
 mod paper;
 mod patience;
@@ -35,6 +36,11 @@ enum Command {
     Study {
         #[command(subcommand)]
         study: Study,
+    },
+    /// Benchmarks of what users wait for.
+    Bench {
+        #[command(subcommand)]
+        bench: Bench,
     },
     /// Train and test one cell (`<backbone>-<et|euclidean>-<dataset>-s<seed>`), resuming it if
     /// interrupted; what `--jobs` runs in a process of its own.
@@ -68,6 +74,12 @@ enum Study {
 }
 
 #[derive(Subcommand)]
+enum Bench {
+    /// One whole real training epoch, validation and init per backbone.
+    Epochs(bench::Args),
+}
+
+#[derive(Subcommand)]
 enum Table {
     /// Table 1: reconstruction error of each descriptor on each scene's test split (mm).
     Table1(table1::Args),
@@ -83,6 +95,7 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
         Command::Reproduce { table: Table::Table3(args) } => table3::run(&args),
+        Command::Bench { bench: Bench::Epochs(args) } => bench::run(&args),
         Command::Cell(args) => {
             let cell = cells::Cell::parse(&args.name)?;
             cells::run_cell(&cell, &args.cells_dir, args.epochs, &args.device)

@@ -1,8 +1,10 @@
 //! Milliseconds per training scene (forward, backward and the amortised optimizer step) and per
-//! inference scene of ET-STGCNN and of the Euclidean Social-STGCNN on eth's first training scenes.
-//! The speed target (≤ 4 s per eth epoch of 2,785 scenes, i.e. ≤ 1.44 ms per training scene) is
-//! read off "et-stgcnn per scene/train"; "train, collated" is the collated regime's (batches of
-//! ≥ 128 pedestrians, regrouped and collated every epoch, as the trainer does).
+//! inference scene of every registered ET backbone and of the Euclidean Social-STGCNN, on eth's
+//! first 256 training scenes; "train" is the sequenced regime, "train, collated" the collated one
+//! (batches of ≥ 128 pedestrians, regrouped and collated every epoch, as the trainer does).
+//!
+//! The subset misses eth's large scenes, so these figures under-predict a real epoch (by about 3×
+//! for STGCNN): `cargo xtask bench epochs` times whole real epochs.
 #![allow(missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -17,24 +19,32 @@ use tch::nn::VarStore;
 
 const SCENES: usize = 256;
 
-fn stgcnn(c: &mut Criterion) {
+fn backbones(c: &mut Criterion) {
     tch::set_num_threads(1);
-    let config = TrainConfig::default();
-    let train = load_split(&config, Split::Train, Some(SCENES)).expect("eth loads");
+    let train = load_split(&TrainConfig::default(), Split::Train, Some(SCENES)).expect("eth loads");
     let (obs, fut) = et_data::stack_splits(&[&train]);
-    let state = EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &AnchorParams::new(20)).expect("fits");
+    let static_dist = TrainConfig::default().static_dist();
+    let state = EtState::fit(obs.view(), fut.view(), 6, static_dist, &AnchorParams::new(20)).expect("fits");
+    for entry in et_registry::BACKBONES {
+        let config = TrainConfig { baseline: entry.name.into(), ..TrainConfig::default() };
+        et_backbone_group(c, &config, state.clone(), &train.scenes);
+    }
+    euclidean_stgcnn(c, &train.scenes);
+}
+
+fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, scenes: &[Scene]) {
     let vars = VarStore::new(tch::Device::Cpu);
-    let model = build_model(&config, state, &vars).expect("model");
-    let batches = prepare_scenes(&model, &train.scenes, true).expect("prepares");
+    let model = build_model(config, state, &vars).expect("model");
+    let batches = prepare_scenes(&model, scenes, true).expect("prepares");
     let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
 
-    let mut group = c.benchmark_group("et-stgcnn per scene");
+    let mut group = c.benchmark_group(format!("et-{} per scene", config.baseline));
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| {
-        b.iter(|| train_epoch(&model, &mut optimizer, &batches, &config, 1e-3).expect("epoch"))
+        b.iter(|| train_epoch(&model, &mut optimizer, &batches, config, 1e-3).expect("epoch"))
     });
-    let sizes: Vec<usize> = train.scenes.iter().map(Scene::num_peds).collect();
+    let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
     let order: Vec<usize> = (0..sizes.len()).collect();
     assert!(!collated_batches(&sizes, &order, config.batch_size, false).is_empty(), "the subset fills a batch");
     group.bench_function("train, collated", |b| {
@@ -67,10 +77,12 @@ fn stgcnn(c: &mut Criterion) {
         })
     });
     group.finish();
+}
 
+fn euclidean_stgcnn(c: &mut Criterion, scenes: &[Scene]) {
     let vars = VarStore::new(tch::Device::Cpu);
     let net = et_stgcnn::EuclideanStgcnn::new(&vars.root(), 8, 12);
-    let scenes: Vec<EuclideanScene> = train.scenes.iter().map(|s| EuclideanScene::new(s, tch::Device::Cpu)).collect();
+    let scenes: Vec<EuclideanScene> = scenes.iter().map(|s| EuclideanScene::new(s, tch::Device::Cpu)).collect();
     let refs: Vec<&EuclideanScene> = scenes.iter().collect();
     let mut sgd = Sgd::new(vars.variables().into_iter().collect());
     let mut group = c.benchmark_group("euclidean-stgcnn per scene");
@@ -102,5 +114,5 @@ fn stgcnn(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stgcnn);
+criterion_group!(benches, backbones);
 criterion_main!(benches);

@@ -1,0 +1,106 @@
+//! `cargo xtask bench epochs`: what a user waits for, per backbone — the ET-state fit, one whole
+//! real training epoch (every scene of the split, in the backbone's regime or the one asked for)
+//! and one validation pass — measured through the trainer itself, one thread, with the machine's
+//! load recorded before and after. Written to `results/bench/epochs-<dataset>.{md,json}`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use et_train::{Batching, RunOptions, TrainConfig, train, write_file_atomic};
+use serde_json::{Value, json};
+
+use crate::cells::check_backbones;
+use crate::provenance::provenance;
+
+/// Options of `cargo xtask bench epochs`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Backbones, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "stgcnn,sgcn,pecnet,agentformer,lbebm,implicit")]
+    backbone: Vec<String>,
+    /// The dataset whose training split is timed.
+    #[arg(long, default_value = "eth")]
+    dataset: String,
+    /// Time both batching regimes, not only each backbone's reference one.
+    #[arg(long)]
+    both_regimes: bool,
+    /// Where the table goes (`<out_dir>/bench/epochs-<dataset>.{md,json}`).
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+}
+
+/// The 1-, 5- and 15-minute load averages (Linux), or null.
+fn load_average() -> Value {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .map(|s| s.split_whitespace().take(3).filter_map(|v| v.parse::<f64>().ok()).collect::<Vec<_>>())
+        .map_or(Value::Null, |v| json!(v))
+}
+
+/// Times each backbone and writes the table.
+pub fn run(args: &Args) -> Result<()> {
+    check_backbones(&args.backbone)?;
+    let mut rows = Vec::new();
+    for backbone in &args.backbone {
+        let reference = et_registry::entry(backbone)?.regime;
+        let regimes = if args.both_regimes { vec![Batching::Sequenced, Batching::Collated] } else { vec![reference] };
+        for batching in regimes {
+            let config = TrainConfig {
+                dataset: args.dataset.clone(),
+                baseline: backbone.clone(),
+                num_epochs: 1,
+                batching: Some(batching),
+                ..TrainConfig::default()
+            }
+            .validated()?;
+            let dir = tempfile::tempdir()?;
+            let load_before = load_average();
+            let started = Instant::now();
+            train(&config, dir.path(), &RunOptions::default()).with_context(|| format!("{backbone}"))?;
+            let wall = started.elapsed().as_secs_f64();
+            let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
+            let epoch = &record["history"][0];
+            let row = json!({
+                "backbone": backbone, "batching": batching, "reference_regime": batching == reference,
+                "init_seconds": record["init_seconds"], "train_seconds": epoch["train_seconds"],
+                "val_seconds": epoch["val_seconds"], "steps": epoch["steps"], "wall_seconds": wall,
+                "load_before": load_before, "load_after": load_average(),
+            });
+            eprintln!("{row}");
+            rows.push(row);
+        }
+    }
+    let mut md = format!(
+        "# One real epoch per backbone ({}, every training scene, 1 thread)\n\nProduced by `cargo xtask bench \
+         epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
+         in the given regime; validation = one pass over the val split; wall = the whole `train` call \
+         (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
+         before and after each run.\n\n\
+         | backbone | regime | steps | init (s) | epoch (s) | validation (s) | wall (s) | load before → after |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        args.dataset
+    );
+    for r in &rows {
+        let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
+        md += &format!(
+            "| {} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
+            r["backbone"].as_str().unwrap_or(""),
+            r["batching"].as_str().unwrap_or(""),
+            if r["reference_regime"] == true { " (reference)" } else { "" },
+            r["steps"],
+            seconds("init_seconds"),
+            seconds("train_seconds"),
+            seconds("val_seconds"),
+            seconds("wall_seconds"),
+            r["load_before"],
+            r["load_after"],
+        );
+    }
+    println!("{md}");
+    let dir = args.out_dir.join("bench");
+    let value = json!({"rows": rows, "dataset": args.dataset, "provenance": provenance(0.0, json!({}))});
+    let name = format!("epochs-{}", args.dataset);
+    write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    Ok(write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?)
+}
