@@ -18,6 +18,7 @@ use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
 use crate::config::{Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::optim::{AdamW, Optimizer, Sgd};
+use crate::record::{EpochRecord, Invocation, RunRecord};
 
 /// Runs `f` right after seeding libtorch's global generator, holding a process-wide lock, so that
 /// runs on several threads of one process (e.g. `--jobs`) draw the same numbers as alone.
@@ -245,11 +246,6 @@ fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Opti
     }
 }
 
-fn fresh_record(init_seconds: f64, val_metric: &str) -> Value {
-    json!({"epochs_done": 0, "best_val": null, "best_epoch": null, "history": [],
-        "init_seconds": init_seconds, "val_metric": val_metric})
-}
-
 /// Trains (or resumes) a model in `dir`: `dir/latest` is the resumable snapshot after every
 /// epoch, `dir/best` the weights with the strictly lowest validation metric (min-FDE in ET
 /// space, the original's NLL-based metric for the Euclidean baseline).
@@ -258,21 +254,21 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
     let train_data = load_split(config, Split::Train, options.scene_limit)?;
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
     let resumed = checkpoint::existing(&dir.join("latest"));
-    let record = resumed.as_deref().map(checkpoint::read_state).transpose()?;
+    let record = resumed.as_deref().map(read_record).transpose()?;
     if let (Some(record), Some(snapshot)) = (&record, &resumed) {
-        check_same_run(config, &record["config"], snapshot)?;
+        check_same_run(config, record.config.as_ref(), snapshot)?;
     }
     let mut vars = VarStore::new(options.device);
     match config.space {
         Space::Et => {
             let (state, record) = match (&record, &resumed) {
-                (Some(record), Some(snapshot)) => (et_state_from_json(&record["et_state"], snapshot)?, record.clone()),
+                (Some(record), Some(snapshot)) => (et_state_from_json(&record.et_state, snapshot)?, record.clone()),
                 _ => {
                     let started = Instant::now();
                     let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
                     let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
                     let state = EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &anchors)?;
-                    (state, fresh_record(started.elapsed().as_secs_f64(), "min_fde"))
+                    (state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };
             let model = build_model(config, state, &vars)?;
@@ -296,7 +292,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             if let Some(snapshot) = &resumed {
                 load_resumable(snapshot, &mut vars, &mut optimizer)?;
             }
-            let record = record.unwrap_or_else(|| fresh_record(0.0, "nll"));
+            let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, "nll"));
             let train = train_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
             let val = val_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
             let mut learner = EuclideanLearner { net, vars, optimizer, config: config.clone(), train, val };
@@ -305,13 +301,18 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
     }
 }
 
+/// The run record of a snapshot folder.
+fn read_record(dir: &Path) -> Result<RunRecord> {
+    RunRecord::from_json(checkpoint::read_state(dir)?, &dir.join("state.json"))
+}
+
 /// A run resumes only under the config it was started with (the epoch count may grow).
-fn check_same_run(config: &TrainConfig, stored: &Value, snapshot: &Path) -> Result<()> {
+fn check_same_run(config: &TrainConfig, stored: Option<&TrainConfig>, snapshot: &Path) -> Result<()> {
     let path = snapshot.join("state.json");
-    let stored: TrainConfig = serde_json::from_value(stored.clone())
-        .map_err(|e| Error::Checkpoint { path: path.clone(), message: format!("config: {e}") })?;
+    let stored = stored
+        .ok_or_else(|| Error::Checkpoint { path: path.clone(), message: "the run record has no config".into() })?;
     let ignoring_epochs = |c: &TrainConfig| TrainConfig { num_epochs: 0, ..c.clone() };
-    if ignoring_epochs(&stored) == ignoring_epochs(config) {
+    if ignoring_epochs(stored) == ignoring_epochs(config) {
         return Ok(());
     }
     Err(Error::Checkpoint {
@@ -319,7 +320,7 @@ fn check_same_run(config: &TrainConfig, stored: &Value, snapshot: &Path) -> Resu
         message: format!(
             "this run was started with another config; resume it with that one or use a new folder \
              (stored: {})",
-            serde_json::to_string(&stored).expect("config serialises")
+            serde_json::to_string(stored).expect("config serialises")
         ),
     })
 }
@@ -328,24 +329,19 @@ fn run_epochs(
     learner: &mut dyn Learner,
     config: &TrainConfig,
     dir: &Path,
-    mut record: Value,
+    mut record: RunRecord,
     options: &RunOptions,
 ) -> Result<TrainSummary> {
-    let start_epoch = record["epochs_done"].as_u64().unwrap_or(0) as usize;
-    let mut best = record["best_val"].as_f64().unwrap_or(f64::INFINITY);
-    if !record["invocations"].is_array() {
-        record["invocations"] = json!([]);
-    }
-    if start_epoch < config.num_epochs {
-        let invocation = json!({"first_epoch": start_epoch, "by": options.provenance});
-        record["invocations"].as_array_mut().expect("a list").push(invocation);
+    let start_epoch = record.epochs_done;
+    let mut best = record.best_val.unwrap_or(f64::INFINITY);
+    if start_epoch < config.num_epochs && !config.stops_early(start_epoch, record.best_epoch) {
+        record.invocations.push(Invocation { first_epoch: start_epoch, by: options.provenance.clone() });
     }
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
     let bar = progress_bar(options.progress, config.num_epochs, start_epoch);
     let mut train_seconds = 0.0;
-    let best_epoch = |record: &Value| record["best_epoch"].as_u64().map(|e| e as usize);
     for epoch in start_epoch..last_epoch {
-        if config.stops_early(epoch, best_epoch(&record)) {
+        if config.stops_early(epoch, record.best_epoch) {
             break;
         }
         let started = Instant::now();
@@ -362,45 +358,47 @@ fn run_epochs(
         let improved = val < best;
         if improved {
             best = val;
-            record["best_val"] = json!(val);
-            record["best_epoch"] = json!(epoch);
+            record.best_val = Some(val);
+            record.best_epoch = Some(epoch);
         }
-        record["epochs_done"] = json!(epoch + 1);
-        record["history"].as_array_mut().expect("history is a list").push(json!({
-            "epoch": epoch, "lr": lr, "train_loss": loss, "steps": steps, "val": val, "train_seconds": seconds,
-            "val_seconds": val_seconds,
-        }));
-        record["config"] = serde_json::to_value(config).expect("config serialises");
-        if config.space == Space::Et {
-            // The backbone and its sizes, so that loading builds the backbone this run trained.
-            record["backbone"] = serde_json::to_value(config.backbone_config()).expect("sizes serialise");
-        }
-        record["et_state"] = learner.extra_state();
+        record.epochs_done = epoch + 1;
+        record.history.push(EpochRecord {
+            epoch,
+            lr,
+            train_loss: loss,
+            steps: Some(steps),
+            val,
+            train_seconds: seconds,
+            val_seconds: Some(val_seconds),
+        });
+        record.config = Some(config.clone());
+        // The backbone and its sizes, so that loading builds the backbone this run trained.
+        record.backbone = (config.space == Space::Et).then(|| config.backbone_config());
+        record.et_state = learner.extra_state();
+        let state = record.to_json();
         if improved {
-            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: record.clone() };
+            let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: state.clone() };
             checkpoint::save(&dir.join("best"), &snapshot)?;
         }
         if options.keep_epochs {
             // Weights and what loading needs; the history stays in `latest/`.
-            let mut state = record.clone();
-            state["history"] = json!([]);
+            let state = RunRecord { history: Vec::new(), ..record.clone() }.to_json();
             let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state };
             checkpoint::save(&dir.join("epochs").join(format!("{epoch:03}")), &snapshot)?;
         }
-        let snapshot =
-            Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state: record.clone() };
+        let snapshot = Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state };
         checkpoint::save(&dir.join("latest"), &snapshot)?;
         bar.set_message(format!("loss {loss:.4}  val {val:.4}  best {best:.4}"));
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let epochs = record["epochs_done"].as_u64().unwrap_or(0) as usize;
+    let epochs = record.epochs_done;
     let trained = epochs.saturating_sub(start_epoch);
-    let stopped_early = epochs < config.num_epochs && config.stops_early(epochs, best_epoch(&record));
+    let stopped_early = epochs < config.num_epochs && config.stops_early(epochs, record.best_epoch);
     Ok(TrainSummary {
         epochs,
         best_val: best,
-        best_epoch: best_epoch(&record).unwrap_or(0),
+        best_epoch: record.best_epoch.unwrap_or(0),
         finished: epochs >= config.num_epochs || stopped_early,
         stopped_early,
         train_seconds_per_epoch: train_seconds / trained.max(1) as f64,
@@ -635,18 +633,16 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
         path: dir.join("state.json"),
         message: "no checkpoint here (expected a folder with state.json and weights.safetensors)".into(),
     })?;
-    let record = checkpoint::read_state(&dir)?;
+    let record = read_record(&dir)?;
     let bad = |message: String| Error::Checkpoint { path: dir.join("state.json"), message };
-    let mut config: TrainConfig =
-        serde_json::from_value(record["config"].clone()).map_err(|e| bad(format!("config: {e}")))?;
-    if !record["backbone"].is_null() {
-        let backbone = serde_json::from_value(record["backbone"].clone()).map_err(|e| bad(format!("backbone: {e}")))?;
-        config.backbone = Some(backbone);
+    let mut config = record.config.clone().ok_or_else(|| bad("the run record has no config".into()))?;
+    if record.backbone.is_some() {
+        config.backbone = record.backbone.clone();
     }
     let config = config.validated().map_err(|e| bad(e.to_string()))?;
     let mut vars = VarStore::new(device);
     let state = match config.space {
-        Space::Et => Some(et_state_from_json(&record["et_state"], &dir)?),
+        Space::Et => Some(et_state_from_json(&record.et_state, &dir)?),
         Space::Euclidean => None,
     };
     // The initial weights are overwritten below; both builders draw them under the generator

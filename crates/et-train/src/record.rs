@@ -1,0 +1,156 @@
+//! The run record (`state.json` of every snapshot): what a run has done, how it was configured and
+//! who trained it, as a typed, versioned struct.
+//!
+//! Version 1 is the untyped record written before versioning (no `version` key, no `backbone`):
+//! it reads as a [`RunRecord`] with `version = 1`, and is written back as the current version on
+//! the next epoch. Keys this version does not know are kept, not lost (`extra`).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::config::TrainConfig;
+use crate::error::{Error, Result};
+
+/// The version this code writes.
+pub const RECORD_VERSION: u32 = 2;
+
+fn unversioned() -> u32 {
+    1
+}
+
+/// One epoch of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// 0-based.
+    pub epoch: usize,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Mean training loss per forward (display only, as in the reference).
+    pub train_loss: f64,
+    /// Optimizer steps taken.
+    #[serde(default)]
+    pub steps: Option<usize>,
+    /// The validation (selection) metric.
+    pub val: f64,
+    /// Seconds of training.
+    pub train_seconds: f64,
+    /// Seconds of validation.
+    #[serde(default)]
+    pub val_seconds: Option<f64>,
+}
+
+/// One invocation that trained part of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Invocation {
+    /// The first epoch it trained.
+    pub first_epoch: usize,
+    /// Who ran it (commit, command, …), as the caller described it.
+    pub by: Value,
+}
+
+/// The record of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Record format version ([`RECORD_VERSION`]; 1 for records written before versioning).
+    #[serde(default = "unversioned")]
+    pub version: u32,
+    /// Epochs completed over all invocations.
+    pub epochs_done: usize,
+    /// Lowest validation metric so far.
+    pub best_val: Option<f64>,
+    /// Its epoch.
+    pub best_epoch: Option<usize>,
+    /// Every epoch, in order (empty in per-epoch snapshots, which keep only what loading needs).
+    pub history: Vec<EpochRecord>,
+    /// Seconds of the ET-state fit (0 for the Euclidean baseline).
+    pub init_seconds: f64,
+    /// `min_fde` (ET) or `nll` (Euclidean).
+    pub val_metric: String,
+    /// Who trained which epochs.
+    #[serde(default)]
+    pub invocations: Vec<Invocation>,
+    /// The run's config (set from the first epoch on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<TrainConfig>,
+    /// The backbone and its sizes, so that loading builds what the run trained (ET space).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<et_registry::BackboneConfig>,
+    /// The descriptor state (ET space; `checkpoint::et_state_json`), or null.
+    #[serde(default)]
+    pub et_state: Value,
+    /// Keys of a newer or older format that this version does not interpret, kept as they were.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, Value>,
+}
+
+impl RunRecord {
+    /// A run before its first epoch.
+    pub fn fresh(init_seconds: f64, val_metric: &str) -> Self {
+        Self {
+            version: RECORD_VERSION,
+            epochs_done: 0,
+            best_val: None,
+            best_epoch: None,
+            history: Vec::new(),
+            init_seconds,
+            val_metric: val_metric.into(),
+            invocations: Vec::new(),
+            config: None,
+            backbone: None,
+            et_state: Value::Null,
+            extra: serde_json::Map::new(),
+        }
+    }
+
+    /// Parses a record; `path` names the file in errors.
+    pub fn from_json(value: Value, path: &Path) -> Result<Self> {
+        let record: Self = serde_json::from_value(value)
+            .map_err(|e| Error::Checkpoint { path: path.to_path_buf(), message: format!("run record: {e}") })?;
+        if record.version > RECORD_VERSION {
+            return Err(Error::Checkpoint {
+                path: path.to_path_buf(),
+                message: format!("run record version {} is newer than this code's {RECORD_VERSION}", record.version),
+            });
+        }
+        Ok(record)
+    }
+
+    /// The record as JSON, at the current version.
+    pub fn to_json(&self) -> Value {
+        let current = Self { version: RECORD_VERSION, ..self.clone() };
+        serde_json::to_value(current).expect("run records serialise")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unversioned_record_reads_as_version_1_and_keeps_unknown_keys() {
+        let old = serde_json::json!({"epochs_done": 2, "best_val": 0.5, "best_epoch": 1, "init_seconds": 3.0,
+            "val_metric": "min_fde", "history": [
+                {"epoch": 0, "lr": 0.001, "train_loss": 1.0, "val": 0.6, "train_seconds": 2.0},
+                {"epoch": 1, "lr": 0.001, "train_loss": 0.9, "steps": 4, "val": 0.5, "train_seconds": 2.0, "val_seconds": 0.1}],
+            "note": "kept"});
+        let record = RunRecord::from_json(old, Path::new("state.json")).expect("reads");
+        assert_eq!((record.version, record.epochs_done, record.best_epoch), (1, 2, Some(1)));
+        assert_eq!(record.history[1].steps, Some(4));
+        let written = record.to_json();
+        assert_eq!(written["version"], RECORD_VERSION);
+        assert_eq!(written["note"], "kept");
+        assert_eq!(RunRecord::from_json(written, Path::new("state.json")).expect("rereads").history, record.history);
+    }
+
+    #[test]
+    fn a_newer_or_malformed_record_is_an_error_naming_the_file() {
+        let newer = serde_json::json!({"version": RECORD_VERSION + 1, "epochs_done": 0, "best_val": null,
+            "best_epoch": null, "history": [], "init_seconds": 0.0, "val_metric": "nll"});
+        let error = RunRecord::from_json(newer, Path::new("runs/x/state.json")).expect_err("newer");
+        assert!(error.to_string().contains("runs/x/state.json") && error.to_string().contains("newer"), "{error}");
+        let bad = serde_json::json!({"epochs_done": "two"});
+        assert!(RunRecord::from_json(bad, Path::new("s.json")).is_err());
+    }
+}
