@@ -51,3 +51,21 @@ fn euclidean_stgcnn_checkpoints_reproduce_their_sampled_metrics() {
         retest_matches_record(&format!("stgcnn-euclidean-{scene}-s0"));
     }
 }
+
+#[test]
+fn every_other_et_checkpoint_with_weights_reproduces_its_metrics() {
+    // The weights of the large backbones (PECNet, LB-EBM, AgentFormer) are not committed
+    // (.gitignore); their cells are checked wherever their weights exist, the others always.
+    let cells = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/cells");
+    let mut checked = Vec::new();
+    for entry in std::fs::read_dir(&cells).expect("results/cells") {
+        let name = entry.expect("entry").file_name().into_string().expect("utf-8 name");
+        let is_other_et = name.contains("-et-") && !name.starts_with("stgcnn-");
+        let finished = cell(&name).join("cell.json").exists();
+        if is_other_et && finished && cell(&name).join("run/best/weights.safetensors").exists() {
+            retest_matches_record(&name);
+            checked.push(name);
+        }
+    }
+    println!("re-tested: {checked:?}");
+}
