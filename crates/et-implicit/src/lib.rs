@@ -144,7 +144,9 @@ impl Cell {
         let conv2d = |p: nn::Path, c_in, c_out, kernel: i64| {
             et_backbone::layers::conv2d(p, c_in, c_out, [kernel, kernel], [kernel / 2, kernel / 2], true)
         };
-        let conv1d = |p: nn::Path, c_in, c_out, kernel: i64| et_backbone::layers::conv1d(p, c_in, c_out, kernel, kernel / 2, true);
+        let conv1d = |p: nn::Path, c_in, c_out, kernel: i64| {
+            et_backbone::layers::conv1d(p, c_in, c_out, kernel, kernel / 2, true)
+        };
         // Built only so that the official weights map 1:1: it scales SocialImplicitLight's
         // all-zero noise, so it never changes the output (see the module docs).
         let _noise_w = path.var("noise_w", &[1], nn::Init::Const(0.0));

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use et_backbone::{Backbone, EtInput};
 use et_implicit::{EtImplicit, ImplicitConfig};
 use et_model::EigenTrajectory;
-use et_parity::{Comparison, Fixture, check_model};
+use et_parity::{Comparison, Fixture, check_backbone};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -45,7 +45,9 @@ fn peds_of(zone: i64) -> Tensor {
 /// A zone's global and local stream outputs `(1, S, k, n)`, built from the fixture's own tensors:
 /// global = permute(tpcnn + highway), local = the `ped` module's output.
 fn fixture_streams(fixture: &Fixture, zone: i64) -> (Tensor, Tensor) {
-    let bb = |name: &str| fixture.io(&format!("hook.bb.implicit_cells.{zone}{name}")).expect("stream tensor").shallow_clone();
+    let bb = |name: &str| {
+        fixture.io(&format!("hook.bb.implicit_cells.{zone}{name}")).expect("stream tensor").shallow_clone()
+    };
     let global = (bb(".tpcnn") + bb(".highway")).permute([0, 2, 1, 3]);
     (global, bb(".ped"))
 }
@@ -68,9 +70,7 @@ fn set_stream_weights(vars: &VarStore, global: f64, local: f64) {
 fn et_implicit_matches_the_official_forward_loss_and_gradients() {
     let fixture = Fixture::load("implicit").expect("fixture");
     let (vars, backbone) = official_backbone(&fixture);
-    let model = EigenTrajectory { state: fixture.et_state().expect("state"), backbone: Box::new(backbone), device: Device::Cpu };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
-    report.assert_passed();
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]
@@ -134,7 +134,11 @@ fn nonzero_stream_weights_mix_the_official_streams() {
 fn stream_weight_gradients_are_the_official_ones_and_follow_the_chain_rule() {
     let fixture = Fixture::load("implicit").expect("fixture");
     let (vars, backbone) = official_backbone(&fixture);
-    let model = EigenTrajectory { state: fixture.et_state().expect("state"), backbone: Box::new(backbone), device: Device::Cpu };
+    let model = EigenTrajectory {
+        state: fixture.et_state().expect("state"),
+        backbone: Box::new(backbone),
+        device: Device::Cpu,
+    };
     let (obs, fut, sizes) = fixture.batch().expect("batch");
     let batch = model.prepare(obs.view(), Some(fut.view()), sizes).expect("prepare");
     let output = model.forward(&batch, false).expect("forward");
@@ -158,7 +162,10 @@ fn stream_weight_gradients_are_the_official_ones_and_follow_the_chain_rule() {
             // README: official float32-vs-float64 gradients differ by ≤ 1.9e-5 of each tensor's max.
             let tolerance = et_parity::FACTOR * 1.9e-5 * scale;
             let chained = format!("{name} (chain rule from the fixture's streams)");
-            for c in [Comparison::of(&name, &grad, expected, Some(tolerance)), Comparison::of(&chained, &chain, expected, Some(tolerance))] {
+            for c in [
+                Comparison::of(&name, &grad, expected, Some(tolerance)),
+                Comparison::of(&chained, &chain, expected, Some(tolerance)),
+            ] {
                 println!("{c}");
                 assert!(c.passed(), "{c}");
             }

@@ -2,8 +2,7 @@
 
 use et_backbone::EtInput;
 use et_lbebm::{EtLbebm, LbebmConfig};
-use et_model::EigenTrajectory;
-use et_parity::{Fixture, check_model};
+use et_parity::{Fixture, check_backbone};
 use tch::Device;
 use tch::nn::VarStore;
 
@@ -23,13 +22,7 @@ fn et_lbebm_matches_the_official_forward_loss_and_gradients() {
     let backbone = EtLbebm::new(&vars.root(), 6, 20, &LbebmConfig::default());
     // Every official parameter is built, the unused pooling, CVAE and EBM modules included.
     fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    let model = EigenTrajectory {
-        state: fixture.et_state().expect("state"),
-        backbone: Box::new(backbone),
-        device: Device::Cpu,
-    };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
-    report.assert_passed();
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]

@@ -479,6 +479,13 @@ pub fn check_model(fixture: &Fixture, model: &EigenTrajectory, vars: &VarStore) 
     Ok(report)
 }
 
+/// [`check_model`] for a backbone whose official weights are already in `vars`, wrapped in the
+/// fixture's own descriptor state.
+pub fn check_backbone(fixture: &Fixture, backbone: Box<dyn et_backbone::Backbone>, vars: &VarStore) -> Result<Report> {
+    let model = EigenTrajectory { state: fixture.et_state()?, backbone, device: vars.device() };
+    check_model(fixture, &model, vars)
+}
+
 impl Report {
     fn push(&mut self, comparison: Comparison) {
         self.comparisons.push(comparison);

@@ -1,8 +1,7 @@
 //! ET-PECNet against the official code's tensors (`tests/fixtures/parity/pecnet`, README there).
 
 use et_backbone::EtInput;
-use et_model::EigenTrajectory;
-use et_parity::{Fixture, check_model};
+use et_parity::{Fixture, check_backbone};
 use et_pecnet::{EtPecnet, PecnetConfig};
 use tch::Device;
 use tch::nn::VarStore;
@@ -23,13 +22,7 @@ fn et_pecnet_matches_the_official_forward_loss_and_gradients() {
     let backbone = EtPecnet::new(&vars.root(), 6, 20, &PecnetConfig::default());
     // Every official parameter is built, the unused CVAE modules included.
     fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    let model = EigenTrajectory {
-        state: fixture.et_state().expect("state"),
-        backbone: Box::new(backbone),
-        device: Device::Cpu,
-    };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
-    report.assert_passed();
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]

@@ -66,6 +66,8 @@ pub enum BackboneConfig {
     Sgcn(et_sgcn::SgcnConfig),
     /// PECNet.
     Pecnet(et_pecnet::PecnetConfig),
+    /// AgentFormer.
+    Agentformer(et_agentformer::AgentformerConfig),
     /// LB-EBM.
     Lbebm(et_lbebm::LbebmConfig),
     /// Social-Implicit.
@@ -113,6 +115,12 @@ pub const BACKBONES: &[Entry] = &[
         default_config: || BackboneConfig::Pecnet(Default::default()),
     },
     Entry {
+        name: "agentformer",
+        title: "AgentFormer",
+        regime: Batching::Collated,
+        default_config: || BackboneConfig::Agentformer(Default::default()),
+    },
+    Entry {
         name: "lbebm",
         title: "LB-EBM",
         regime: Batching::Collated,
@@ -143,6 +151,7 @@ impl BackboneConfig {
             Self::Stgcnn(_) => "stgcnn",
             Self::Sgcn(_) => "sgcn",
             Self::Pecnet(_) => "pecnet",
+            Self::Agentformer(_) => "agentformer",
             Self::Lbebm(_) => "lbebm",
             Self::Implicit(_) => "implicit",
         }
@@ -153,12 +162,13 @@ impl BackboneConfig {
         entry(self.name()).expect("every variant is registered")
     }
 
-    /// Checks the sizes.
-    pub fn validate(&self) -> Result<()> {
+    /// Checks the sizes for a model of `k` coefficients.
+    pub fn validate(&self, k: i64) -> Result<()> {
         let checked = match self {
             Self::Stgcnn(c) => c.validate(),
             Self::Sgcn(c) => c.validate(),
             Self::Pecnet(c) => c.validate(),
+            Self::Agentformer(c) => c.validate(k),
             Self::Lbebm(c) => c.validate(),
             Self::Implicit(c) => c.validate(),
         };
@@ -168,11 +178,12 @@ impl BackboneConfig {
     /// The backbone with these sizes for `k` coefficients and `samples` anchors, its parameters
     /// under `path` (drawn from libtorch's global generator: seed it first).
     pub fn build(&self, path: &nn::Path, k: i64, samples: i64) -> Result<Box<dyn Backbone>> {
-        self.validate()?;
+        self.validate(k)?;
         Ok(match self {
             Self::Stgcnn(c) => Box::new(et_stgcnn::EtStgcnn::new(path, k, samples, c)),
             Self::Sgcn(c) => Box::new(et_sgcn::EtSgcn::new(path, k, samples, c)),
             Self::Pecnet(c) => Box::new(et_pecnet::EtPecnet::new(path, k, samples, c)),
+            Self::Agentformer(c) => Box::new(et_agentformer::EtAgentformer::new(path, k, samples, c)),
             Self::Lbebm(c) => Box::new(et_lbebm::EtLbebm::new(path, k, samples, c)),
             Self::Implicit(c) => Box::new(et_implicit::EtImplicit::new(path, k, samples, c)),
         })

@@ -1,7 +1,6 @@
 //! ET-SGCN against the official code's tensors (`tests/fixtures/parity/sgcn`, README there).
 
-use et_model::EigenTrajectory;
-use et_parity::{Comparison, Fixture, Report, check_model};
+use et_parity::{Comparison, Fixture, Report, check_backbone};
 use et_sgcn::{EtSgcn, SceneGraph, SgcnConfig};
 use tch::Device;
 use tch::nn::VarStore;
@@ -18,13 +17,7 @@ fn official_sgcn(fixture: &Fixture) -> (VarStore, EtSgcn) {
 fn et_sgcn_matches_the_official_forward_loss_and_gradients() {
     let fixture = Fixture::load("sgcn").expect("fixture");
     let (vars, backbone) = official_sgcn(&fixture);
-    let model = EigenTrajectory {
-        state: fixture.et_state().expect("state"),
-        backbone: Box::new(backbone),
-        device: Device::Cpu,
-    };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
-    report.assert_passed();
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]

@@ -1,8 +1,7 @@
 //! ET-STGCNN against the official code's tensors (`tests/fixtures/parity/stgcnn`, README there).
 
 use et_backbone::Backbone;
-use et_model::EigenTrajectory;
-use et_parity::{Fixture, check_model};
+use et_parity::{Fixture, check_backbone};
 use et_stgcnn::EtStgcnn;
 use tch::Device;
 use tch::nn::VarStore;
@@ -14,13 +13,7 @@ fn et_stgcnn_matches_the_official_forward_loss_and_gradients() {
     let backbone = EtStgcnn::new(&vars.root(), 6, 20, &Default::default());
     // The official model builds a fifth TXP layer that its loop never calls (reference §3.2).
     fixture.load_backbone_weights(&mut vars, &["tpcnns.4", "prelus.4"]).expect("weights map 1:1");
-    let model = EigenTrajectory {
-        state: fixture.et_state().expect("state"),
-        backbone: Box::new(backbone),
-        device: Device::Cpu,
-    };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
-    report.assert_passed();
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]
@@ -45,12 +38,7 @@ fn a_port_that_differs_slightly_fails_parity() {
     tch::no_grad(|| {
         let _ = bias.shallow_clone().g_add_scalar_(1e-3);
     });
-    let model = EigenTrajectory {
-        state: fixture.et_state().expect("state"),
-        backbone: Box::new(backbone),
-        device: Device::Cpu,
-    };
-    let report = check_model(&fixture, &model, &vars).expect("parity run");
+    let report = check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run");
     assert!(!report.passed(), "a perturbed port passed:\n{report}");
     let failed: Vec<&str> = report.comparisons.iter().filter(|c| !c.passed()).map(|c| c.name.as_str()).collect();
     assert!(failed.contains(&"hook.post_out") && failed.contains(&"out.recon_traj"), "{failed:?}");

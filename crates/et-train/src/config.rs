@@ -157,7 +157,7 @@ impl TrainConfig {
             if backbone.name() != entry.name {
                 return bad(format!("backbone sizes are for {:?} but baseline is {:?}", backbone.name(), entry.name));
             }
-            backbone.validate().map_err(|e| Error::Config(e.to_string()))?;
+            backbone.validate(self.k as i64).map_err(|e| Error::Config(e.to_string()))?;
         }
         if self.space == Space::Euclidean && self.baseline != "stgcnn" {
             return bad(format!(

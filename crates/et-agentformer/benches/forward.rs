@@ -1,0 +1,36 @@
+//! Milliseconds per batch of ET-AgentFormer's backbone in train mode (dropout on), forward alone
+//! and forward + backward, at N = 39 (the parity fixture's collated batch) and N = 128 (the
+//! collated trainer's minimum batch), on one thread as the trainer's cells run.
+#![allow(missing_docs)]
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use et_agentformer::{AgentformerConfig, EtAgentformer};
+use et_backbone::{Backbone, EtInput};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+fn agentformer(c: &mut Criterion) {
+    tch::set_num_threads(1);
+    tch::manual_seed(0);
+    let vars = VarStore::new(Device::Cpu);
+    let model = EtAgentformer::new(&vars.root(), 6, 20, &AgentformerConfig::default());
+    let mut group = c.benchmark_group("et-agentformer backbone, train mode");
+    group.sample_size(20);
+    for n in [39, 128] {
+        let x = Tensor::randn([8, n], (Kind::Float, Device::Cpu));
+        let input = EtInput { prepared: model.prepare(&x, &[n]), x, scene_sizes: vec![n] };
+        group.bench_with_input(BenchmarkId::new("forward", n), &input, |b, input| {
+            b.iter(|| model.forward(input, true).expect("forward"))
+        });
+        group.bench_with_input(BenchmarkId::new("forward+backward", n), &input, |b, input| {
+            b.iter(|| {
+                let loss = model.forward(input, true).expect("forward").square().mean(Kind::Float);
+                loss.backward();
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, agentformer);
+criterion_main!(benches);

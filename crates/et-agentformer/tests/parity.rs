@@ -1,0 +1,64 @@
+//! ET-AgentFormer against the official code's tensors (`tests/fixtures/parity/agentformer`,
+//! README there): a collated batch of 3 zara1 scenes, N = 39.
+
+use et_agentformer::{AgentformerConfig, EtAgentformer};
+use et_backbone::{Backbone, EtInput};
+use et_parity::{Fixture, check_backbone};
+use tch::Device;
+use tch::nn::VarStore;
+
+fn loaded(fixture: &Fixture) -> (VarStore, EtAgentformer) {
+    let mut vars = VarStore::new(Device::Cpu);
+    let backbone = EtAgentformer::new(&vars.root(), 6, 20, &AgentformerConfig::default());
+    // Every official parameter and both `pe` buffers are built: nothing is left out.
+    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
+    (vars, backbone)
+}
+
+#[test]
+fn et_agentformer_matches_the_official_forward_loss_and_gradients() {
+    let fixture = Fixture::load("agentformer").expect("fixture");
+    let (vars, backbone) = loaded(&fixture);
+    check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
+}
+
+#[test]
+fn every_recorded_intermediate_matches_the_official_one() {
+    let fixture = Fixture::load("agentformer").expect("fixture");
+    let (_vars, backbone) = loaded(&fixture);
+    let x = fixture.io("hook.X").expect("X").shallow_clone();
+    let sizes = Vec::<i64>::try_from(fixture.io("in.scene_sizes").expect("sizes")).expect("i64");
+    let input = EtInput { prepared: backbone.prepare(&x, &sizes), x, scene_sizes: sizes };
+    let traced = backbone.forward_traced(&input).expect("traced forward");
+    let mut failures = Vec::new();
+    for (name, tensor) in &traced {
+        // The fixture does not record the decoder's attention weights.
+        if name.starts_with("hook.bb.future_decoder") && name.contains(".out1@") {
+            continue;
+        }
+        let comparison = fixture.compare(name, tensor).expect("the fixture has every traced name");
+        println!("{comparison}");
+        if !comparison.passed() {
+            failures.push(comparison.to_string());
+        }
+    }
+    assert!(failures.is_empty(), "intermediates differ:\n{}", failures.join("\n"));
+    // Every sub-module output the fixture recorded is covered.
+    let missing: Vec<&str> =
+        fixture.io_names().filter(|n| n.starts_with("hook.bb.") && !traced.iter().any(|(t, _)| t == n)).collect();
+    assert!(missing.is_empty(), "not traced: {missing:?}");
+}
+
+#[test]
+fn the_positional_tables_are_the_official_buffers() {
+    let fixture = Fixture::load("agentformer").expect("fixture");
+    let vars = VarStore::new(Device::Cpu);
+    let _backbone = EtAgentformer::new(&vars.root(), 6, 20, &AgentformerConfig::default());
+    for module in ["context_encoder", "future_decoder"] {
+        let name = format!("{module}.pos_encoder.pe");
+        let ours = &vars.variables()[&name];
+        let official = fixture.weight(&format!("baseline_model.{name}")).expect("pe");
+        let diff = (ours - official).abs().max().double_value(&[]);
+        assert!(diff <= 1e-6, "{name}: max |Δ| {diff:e}");
+    }
+}
