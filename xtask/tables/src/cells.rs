@@ -140,15 +140,21 @@ pub fn cell_command(cell: &Cell, epochs: Option<usize>, device: &str, cells_dir:
     format!("cargo xtask cell {} --device {device} --cells-dir {}{epochs}", cell.name(), cells_dir.display())
 }
 
-/// Prints [`cell_command`] for every cell that has not finished.
-pub fn list_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+/// [`cell_command`] for every cell that has not finished, in order.
+pub fn missing_commands(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<Vec<String>> {
+    let mut commands = Vec::new();
     for cell in cells {
-        let done = cell
-            .finished(cells_dir)?
-            .is_some_and(|d| Some(d["epochs"].as_u64()) == Some(cell.config(epochs).ok().map(|c| c.num_epochs as u64)));
-        if !done {
-            println!("{}", cell_command(cell, epochs, device, cells_dir));
+        if !cell.is_done(cells_dir, epochs)? {
+            commands.push(cell_command(cell, epochs, device, cells_dir));
         }
+    }
+    Ok(commands)
+}
+
+/// Prints [`missing_commands`], one per line (for a scheduler: `docs/cluster.md`).
+pub fn list_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
+    for command in missing_commands(cells, cells_dir, epochs, device)? {
+        println!("{command}");
     }
     Ok(())
 }
@@ -251,6 +257,40 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn listed_commands_cover_exactly_the_unfinished_cells_and_a_copied_result_counts_as_finished() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let cells_dir = root.path().join("cells");
+        let cell = |dataset: &str| Cell {
+            backbone: "lbebm".into(),
+            space: Space::Et,
+            dataset: dataset.into(),
+            seed: 0,
+            patience: Some(20),
+        };
+        let cells = [cell("eth"), cell("hotel")];
+        let listed = missing_commands(&cells, &cells_dir, None, "cpu").expect("lists");
+        assert_eq!(listed.len(), 2);
+        assert!(
+            listed[0].starts_with("cargo xtask cell lbebm-et-eth-s0-p20 --device cpu --cells-dir"),
+            "{}",
+            listed[0]
+        );
+        // A cell run elsewhere merges by copying its folder: then it is no longer listed.
+        let elsewhere = root.path().join("node7/cells/lbebm-et-hotel-s0-p20");
+        std::fs::create_dir_all(&elsewhere).expect("dir");
+        let record = serde_json::json!({"epochs": 31, "stopped_early": true, "patience": 20});
+        std::fs::write(elsewhere.join("cell.json"), record.to_string()).expect("writes");
+        std::fs::create_dir_all(&cells_dir).expect("dir");
+        std::fs::rename(&elsewhere, cells_dir.join("lbebm-et-hotel-s0-p20")).expect("merges");
+        let listed = missing_commands(&cells, &cells_dir, None, "cpu").expect("lists");
+        assert_eq!(listed.len(), 1);
+        assert!(listed[0].contains("lbebm-et-eth-s0-p20"));
+        // Unfinished (fewer epochs, no early stop) is still listed.
+        std::fs::write(cells_dir.join("lbebm-et-hotel-s0-p20/cell.json"), r#"{"epochs": 3}"#).expect("writes");
+        assert_eq!(missing_commands(&cells, &cells_dir, None, "cpu").expect("lists").len(), 2);
+    }
 
     #[test]
     fn cell_names_round_trip_and_bad_parts_are_named() {
