@@ -26,6 +26,13 @@ pub struct TrainArgs {
     /// unchanged).
     #[arg(long)]
     keep_epochs: bool,
+    /// Folder of fitted ET states reused by every run on the same split (refitted when stale or
+    /// corrupt).
+    #[arg(long, default_value = "runs/cache/et-state")]
+    state_cache: PathBuf,
+    /// Always fit the ET state afresh, neither reading nor writing the cache.
+    #[arg(long)]
+    no_state_cache: bool,
     #[command(flatten)]
     device: DeviceArg,
 }
@@ -93,6 +100,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
             "eigentraj": env!("CARGO_PKG_VERSION"),
             "date_unix_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         }),
+        state_cache: (!args.no_state_cache).then(|| args.state_cache.clone()),
     };
     let summary = train(&config, &args.dir, &options)?;
     println!(

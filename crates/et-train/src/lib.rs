@@ -19,6 +19,7 @@ mod config;
 mod error;
 mod optim;
 mod record;
+mod state_cache;
 mod trainer;
 
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
@@ -26,6 +27,7 @@ pub use config::{Batching, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use optim::{AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};
+pub use state_cache::{CacheOutcome, StateCache};
 pub use trainer::{
     EuclideanScene, RunOptions, TrainSummary, Trained, build_model, device, euclidean_accumulate, load_split,
     load_trained, metrics_json, prepare_collated, prepare_scenes, train, train_collated_epoch, train_epoch,

@@ -19,6 +19,7 @@ use crate::config::{Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::optim::{AdamW, Optimizer, Sgd};
 use crate::record::{EpochRecord, Invocation, RunRecord};
+use crate::state_cache::StateCache;
 
 /// Runs `f` right after seeding libtorch's global generator, holding a process-wide lock, so that
 /// runs on several threads of one process (e.g. `--jobs`) draw the same numbers as alone.
@@ -55,6 +56,8 @@ pub struct RunOptions {
     /// Who runs this invocation (commit, command…), appended with the first epoch it trains to
     /// the run's `invocations`, so a resumed run says which code trained which epochs.
     pub provenance: Value,
+    /// A folder of fitted ET states to reuse ([`StateCache`]); `None` always fits.
+    pub state_cache: Option<PathBuf>,
 }
 
 impl Default for RunOptions {
@@ -66,6 +69,7 @@ impl Default for RunOptions {
             keep_epochs: false,
             device: Device::Cpu,
             provenance: Value::Null,
+            state_cache: None,
         }
     }
 }
@@ -267,7 +271,11 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                     let started = Instant::now();
                     let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
                     let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
-                    let state = EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &anchors)?;
+                    let (k, static_dist) = (config.k, config.static_dist());
+                    let state = match &options.state_cache {
+                        Some(dir) => StateCache::new(dir).fit(obs.view(), fut.view(), k, static_dist, &anchors)?.0,
+                        None => EtState::fit(obs.view(), fut.view(), k, static_dist, &anchors)?,
+                    };
                     (state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };

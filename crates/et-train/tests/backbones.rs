@@ -50,3 +50,26 @@ fn a_checkpoint_rebuilds_non_default_sizes() {
     std::fs::write(&state_path, state.to_string()).expect("writes");
     assert!(load_trained(&root.path().join("best"), tch::Device::Cpu).is_err(), "reference sizes need tpcnns.3");
 }
+
+#[test]
+fn a_cached_et_state_trains_the_same_run_as_a_fresh_fit() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let config = TrainConfig { dataset: "zara1".into(), num_epochs: 2, batch_size: 8, ..TrainConfig::default() };
+    let cache = root.path().join("cache");
+    let run = |name: &str, state_cache: Option<std::path::PathBuf>| {
+        let options = RunOptions { scene_limit: Some(12), state_cache, ..RunOptions::default() };
+        let dir = root.path().join(name);
+        train(&config, &dir, &options).expect("trains");
+        let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state");
+        let state: serde_json::Value = serde_json::from_str(&text).expect("json");
+        let vals: Vec<f64> =
+            state["history"].as_array().expect("history").iter().map(|h| h["val"].as_f64().expect("val")).collect();
+        (vals, state["et_state"].clone())
+    };
+    let fresh = run("fresh", None);
+    let filled = run("miss", Some(cache.clone()));
+    assert_eq!(std::fs::read_dir(&cache).expect("cache written").count(), 1);
+    let reused = run("hit", Some(cache));
+    assert_eq!(fresh, filled);
+    assert_eq!(fresh, reused);
+}

@@ -11,6 +11,9 @@ use serde_json::{Value, json};
 
 use crate::provenance::provenance;
 
+/// Fitted ET states shared by every cell on the same split (git-ignored).
+pub const STATE_CACHE: &str = "runs/cache/et-state";
+
 /// One cell.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cell {
@@ -212,7 +215,12 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         return Ok(());
     }
     eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
-    let options = RunOptions { device, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
+    let options = RunOptions {
+        device,
+        provenance: provenance(0.0, json!({})),
+        state_cache: Some(STATE_CACHE.into()),
+        ..RunOptions::default()
+    };
     let summary = train(&config, &dir.join("run"), &options)?;
     let trained = load_trained(&dir.join("run/best"), device)?;
     let metrics = trained.test(None)?.mean();

@@ -74,6 +74,7 @@ pub fn run_epochs(args: &EpochsArgs) -> Result<()> {
         keep_epochs: true,
         progress: true,
         provenance: provenance(0.0, json!({})),
+        state_cache: Some(crate::cells::STATE_CACHE.into()),
         ..RunOptions::default()
     };
     let summary = train(&config, &dir, &options)?;
@@ -199,7 +200,12 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
     let name = format!("{}-{}", args.cell, args.batching);
     let dir = args.runs_dir.join(&name);
     eprintln!("{name}: training {} epochs in {} (resumes if interrupted)", config.num_epochs, dir.display());
-    let options = RunOptions { progress: true, provenance: provenance(0.0, json!({})), ..RunOptions::default() };
+    let options = RunOptions {
+        progress: true,
+        provenance: provenance(0.0, json!({})),
+        state_cache: Some(crate::cells::STATE_CACHE.into()),
+        ..RunOptions::default()
+    };
     let summary = train(&config, &dir, &options)?;
     if !summary.finished {
         bail!("{name}: stopped after {} of {} epochs; rerun to resume", summary.epochs, config.num_epochs);
