@@ -44,9 +44,12 @@ pub struct Args {
     /// cpu, or cuda where a CUDA libtorch and a GPU exist.
     #[arg(long, default_value = "cpu")]
     device: String,
-    /// Only print the table from the finished cells.
+    /// Only print the table from the finished cells (results/ is left as it is unless --write).
     #[arg(long)]
     report_only: bool,
+    /// With --report-only: also rewrite the committed table files.
+    #[arg(long, requires = "report_only")]
+    write: bool,
     /// Print one self-contained command per cell asked for that has not finished (for a
     /// scheduler to run anywhere; cells merge by their folders), then stop.
     #[arg(long)]
@@ -103,7 +106,7 @@ pub fn run(args: &Args) -> Result<()> {
             eprintln!("cells that failed: {failures:?}");
         }
     }
-    report(&cells_dir, &args.out_dir)
+    report(&cells_dir, &args.out_dir, !args.report_only || args.write)
 }
 
 /// Every finished cell of the given backbones on the five scenes, any seed, in name order.
@@ -196,7 +199,7 @@ pub fn cells_table(finished: &[Value]) -> String {
     md + &format!("\nCPU time of the finished cells: {hours:.2} h (one thread each).\n")
 }
 
-fn report(cells_dir: &Path, out_dir: &Path) -> Result<()> {
+fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
     let finished = finished_cells(cells_dir, &TABLE2_BACKBONES)?;
     let data = Finished::new(&finished);
     let mut md = String::from(
@@ -233,6 +236,9 @@ fn report(cells_dir: &Path, out_dir: &Path) -> Result<()> {
         md += &cells_table(&finished);
     }
     println!("{md}");
+    if !write {
+        return Ok(());
+    }
     let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
     write_file_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     Ok(write_file_atomic(&out_dir.join("table2.md"), md.as_bytes())?)
