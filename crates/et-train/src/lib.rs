@@ -17,6 +17,7 @@
 mod checkpoint;
 mod config;
 mod error;
+mod lock;
 mod optim;
 mod record;
 mod state_cache;

@@ -250,11 +250,13 @@ fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Opti
     }
 }
 
-/// Trains (or resumes) a model in `dir`: `dir/latest` is the resumable snapshot after every
-/// epoch, `dir/best` the weights with the strictly lowest validation metric (min-FDE in ET
-/// space, the original's NLL-based metric for the Euclidean baseline).
+/// Trains (or resumes) a model in `dir`, holding `dir/lock` meanwhile (a second process into the
+/// same folder is an error): `dir/latest` is the resumable snapshot after every epoch, `dir/best`
+/// the weights with the strictly lowest validation metric (min-FDE in ET space, the original's
+/// NLL-based metric for the Euclidean baseline).
 pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<TrainSummary> {
     tch::set_num_threads(1);
+    let _lock = crate::lock::RunLock::acquire(dir)?;
     let train_data = load_split(config, Split::Train, options.scene_limit)?;
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
     let resumed = checkpoint::existing(&dir.join("latest"));

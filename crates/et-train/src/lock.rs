@@ -1,0 +1,81 @@
+//! One training process per run folder: `train` holds `<dir>/lock` (the holder's process id) for
+//! as long as it runs, so that a second process into the same folder gets a clear error instead
+//! of both exiting 0 with one run's results lost. A lock left by a process that no longer exists
+//! (killed) is taken over.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result, io};
+
+/// Held while a run trains; removes the lock file when dropped.
+#[derive(Debug)]
+pub struct RunLock {
+    path: PathBuf,
+}
+
+fn alive(pid: u32) -> bool {
+    // Linux: a live process has /proc/<pid>; elsewhere assume it is alive (never steal).
+    let proc = Path::new("/proc");
+    !proc.exists() || proc.join(pid.to_string()).exists()
+}
+
+impl RunLock {
+    /// Takes the lock of run folder `dir` (creating the folder).
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let path = dir.join("lock");
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut file) => {
+                    write!(file, "{}", std::process::id()).map_err(io(&path))?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    match holder.trim().parse::<u32>() {
+                        Ok(pid) if alive(pid) => {
+                            return Err(Error::Checkpoint {
+                                path: path.clone(),
+                                message: format!(
+                                    "this run folder is in use by process {pid}; wait for it, or train into another --dir"
+                                ),
+                            });
+                        }
+                        // Its holder is gone (or it is unreadable): a stale lock.
+                        _ => std::fs::remove_file(&path).map_err(io(&path))?,
+                    }
+                }
+                Err(e) => return Err(io(&path)(e)),
+            }
+        }
+        Err(Error::Checkpoint { path, message: "could not take the run folder's lock".into() })
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_held_lock_refuses_a_second_holder_and_a_stale_one_is_taken_over() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("run");
+        let held = RunLock::acquire(&dir).expect("first");
+        let error = RunLock::acquire(&dir).expect_err("held");
+        let message = error.to_string();
+        assert!(message.contains("run/lock") && message.contains(&std::process::id().to_string()), "{message}");
+        drop(held);
+        assert!(!dir.join("lock").exists(), "released on drop");
+        // A lock whose process is gone (pid beyond the kernel's maximum).
+        std::fs::write(dir.join("lock"), "4294967295").expect("stale lock");
+        let _taken = RunLock::acquire(&dir).expect("stale lock taken over");
+        assert_eq!(std::fs::read_to_string(dir.join("lock")).expect("reads"), std::process::id().to_string());
+    }
+}
