@@ -71,6 +71,10 @@ pub struct RunRecord {
     /// Who trained which epochs.
     #[serde(default)]
     pub invocations: Vec<Invocation>,
+    /// The scenes of train and val it is limited to (`RunOptions::scene_limit`); part of the
+    /// resume guard, so that one history never mixes two data sets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_limit: Option<usize>,
     /// The run's config (set from the first epoch on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<TrainConfig>,
@@ -97,6 +101,7 @@ impl RunRecord {
             init_seconds,
             val_metric: val_metric.into(),
             invocations: Vec::new(),
+            scene_limit: None,
             config: None,
             backbone: None,
             et_state: Value::Null,

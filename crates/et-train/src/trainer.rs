@@ -105,13 +105,19 @@ pub struct TrainSummary {
     pub train_seconds_per_epoch: f64,
 }
 
-/// Loads a split under a config.
+/// Loads a split under a config; `limit` keeps its first scenes. An empty result is an error.
 pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> Result<SplitData> {
+    if limit == Some(0) {
+        return Err(Error::Config("--scene-limit must be at least 1".into()));
+    }
     let root = config.data_dir.as_ref().map(PathBuf::from).unwrap_or_else(et_data::default_data_root);
     let sequence = SequenceConfig { obs_len: config.obs_len, pred_len: config.pred_len, ..SequenceConfig::default() };
     let mut data = config.dataset().load(&root, split, &sequence)?;
     if let Some(limit) = limit {
         data.scenes.truncate(limit);
+    }
+    if data.scenes.is_empty() {
+        return Err(Error::Config(format!("{} {split:?}: no scenes to train or test on", config.dataset)));
     }
     Ok(data)
 }
@@ -263,12 +269,25 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
     let record = resumed.as_deref().map(read_record).transpose()?;
     if let (Some(record), Some(snapshot)) = (&record, &resumed) {
         check_same_run(config, record.config.as_ref(), snapshot)?;
+        if record.scene_limit != options.scene_limit {
+            return Err(Error::Checkpoint {
+                path: snapshot.join("state.json"),
+                message: format!(
+                    "this run was started with scene limit {:?}, not {:?}; resume it with the same limit or use a new folder",
+                    record.scene_limit, options.scene_limit
+                ),
+            });
+        }
     }
     let mut vars = VarStore::new(options.device);
     match config.space {
         Space::Et => {
             let (state, record) = match (&record, &resumed) {
-                (Some(record), Some(snapshot)) => (et_state_from_json(&record.et_state, snapshot)?, record.clone()),
+                (Some(record), Some(snapshot)) => {
+                    let state = et_state_from_json(&record.et_state, snapshot)?;
+                    check_state(&state, config, &snapshot.join("state.json"))?;
+                    (state, record.clone())
+                }
                 _ => {
                     let started = Instant::now();
                     let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
@@ -309,6 +328,46 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             run_epochs(&mut learner, config, dir, record, options)
         }
     }
+}
+
+/// Checks a stored descriptor state against the config it is used with: k coefficients and S
+/// anchors in both groups, bases of `2·T × k` for the configured windows, finite values; the error
+/// names the file.
+fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()> {
+    let (k, s) = (config.k, config.num_samples);
+    let groups = [
+        ("moving", &state.space.moving, &state.anchors.moving),
+        ("static", &state.space.stationary, &state.anchors.stationary),
+    ];
+    for (name, descriptor, anchors) in groups {
+        let checks = [
+            ("u_obs", descriptor.obs.vectors().dim(), (2 * config.obs_len, k)),
+            ("u_pred", descriptor.pred.vectors().dim(), (2 * config.pred_len, k)),
+            ("anchors", anchors.centers().dim(), (k, s)),
+        ];
+        for (what, got, expected) in checks {
+            if got != expected {
+                return Err(Error::Checkpoint {
+                    path: path.to_path_buf(),
+                    message: format!("et_state.{name}.{what} is {got:?}, expected {expected:?} for k = {k}, S = {s}"),
+                });
+            }
+        }
+        let finite = descriptor
+            .obs
+            .vectors()
+            .iter()
+            .chain(descriptor.pred.vectors().iter())
+            .chain(anchors.centers().iter())
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(Error::Checkpoint {
+                path: path.to_path_buf(),
+                message: format!("et_state.{name} holds non-finite values"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The run record of a snapshot folder.
@@ -382,6 +441,7 @@ fn run_epochs(
             val_seconds: Some(val_seconds),
         });
         record.config = Some(config.clone());
+        record.scene_limit = options.scene_limit;
         // The backbone and its sizes, so that loading builds the backbone this run trained.
         record.backbone = (config.space == Space::Et).then(|| config.backbone_config());
         record.et_state = learner.extra_state();
@@ -652,7 +712,11 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
     let config = config.validated().map_err(|e| bad(e.to_string()))?;
     let mut vars = VarStore::new(device);
     let state = match config.space {
-        Space::Et => Some(et_state_from_json(&record.et_state, &dir)?),
+        Space::Et => {
+            let state = et_state_from_json(&record.et_state, &dir)?;
+            check_state(&state, &config, &dir.join("state.json"))?;
+            Some(state)
+        }
         Space::Euclidean => None,
     };
     // The initial weights are overwritten below; both builders draw them under the generator

@@ -1,0 +1,56 @@
+//! Bad input to training and loading is an error naming what is wrong, never a panic.
+
+use et_train::{RunOptions, TrainConfig, load_trained, train};
+use serde_json::Value;
+
+fn config() -> TrainConfig {
+    TrainConfig { dataset: "zara1".into(), num_epochs: 2, batch_size: 8, ..TrainConfig::default() }
+}
+
+fn options(scene_limit: usize, stop_after: Option<usize>) -> RunOptions {
+    RunOptions { scene_limit: Some(scene_limit), stop_after, ..RunOptions::default() }
+}
+
+#[test]
+fn a_zero_scene_limit_is_an_error() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let error = train(&config(), root.path(), &options(0, None)).expect_err("no scenes");
+    assert!(error.to_string().contains("scene-limit"), "{error}");
+}
+
+#[test]
+fn a_run_resumes_only_with_the_scene_limit_it_started_with() {
+    let root = tempfile::tempdir().expect("tempdir");
+    train(&config(), root.path(), &options(8, Some(1))).expect("first epoch");
+    let error = train(&config(), root.path(), &options(9, None)).expect_err("another limit");
+    let message = error.to_string();
+    assert!(message.contains("scene limit") && message.contains("state.json"), "{message}");
+    train(&config(), root.path(), &options(8, None)).expect("the same limit resumes");
+}
+
+#[test]
+fn a_stored_state_of_the_wrong_shape_is_an_error_naming_the_file() {
+    let root = tempfile::tempdir().expect("tempdir");
+    train(&config(), root.path(), &options(8, None)).expect("trains");
+    let best = root.path().join("best");
+    let path = best.join("state.json");
+    let original: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("reads")).expect("json");
+    let edits: [(&str, fn(&mut Value)); 3] = [
+        ("k = 0", |s| s["config"]["k"] = 0.into()),
+        ("anchors with 5 rows", |s| {
+            let rows = s["et_state"]["moving"]["anchors"].as_array_mut().expect("rows");
+            rows.truncate(5);
+        }),
+        ("u_obs of the wrong shape", |s| {
+            let rows = s["et_state"]["static"]["u_obs"].as_array_mut().expect("rows");
+            rows.pop();
+        }),
+    ];
+    for (what, edit) in edits {
+        let mut state = original.clone();
+        edit(&mut state);
+        std::fs::write(&path, state.to_string()).expect("writes");
+        let error = load_trained(&best, tch::Device::Cpu).err().unwrap_or_else(|| panic!("{what} loaded"));
+        assert!(error.to_string().contains("state.json"), "{what}: {error}");
+    }
+}
