@@ -21,7 +21,17 @@ fn train_test_and_predict_work_end_to_end() {
         r#"{"dataset": "zara1", "baseline": "stgcnn", "num_epochs": 1, "batch_size": 16}"#,
     )
     .expect("write");
-    let o = eigentraj(&["train", "--config", &p("config.json"), "--dir", &p("run"), "--scene-limit", "20"]);
+    let o = eigentraj(&[
+        "train",
+        "--config",
+        &p("config.json"),
+        "--dir",
+        &p("run"),
+        "--scene-limit",
+        "20",
+        "--state-cache",
+        &p("cache"),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("\"lr_schd_step\": 64"), "defaults are printed: {}", stderr(&o));
 
