@@ -87,7 +87,31 @@ pub fn write_file_atomic(path: &Path, contents: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(io(path))
 }
 
-/// Writes a snapshot to `dir` atomically (through `dir.tmp-<pid>` and a rename).
+/// 64-bit FNV-1a of `bytes`, continuing from `hash` (start with [`FNV_OFFSET`]): stable across
+/// Rust versions and platforms, unlike `std`'s hasher.
+pub(crate) fn fnv1a(bytes: impl IntoIterator<Item = u8>, mut hash: u64) -> u64 {
+    for b in bytes {
+        hash ^= u64::from(b);
+        hash = hash.wrapping_mul(0x100_0000_01b3);
+    }
+    hash
+}
+
+/// The FNV-1a start value.
+pub(crate) const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// The binary files of a snapshot, whose checksums `state.json` carries.
+const BINARIES: [&str; 2] = ["weights.safetensors", "optimizer.safetensors"];
+
+fn file_checksum(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    Ok(format!("{:016x}", fnv1a(bytes, FNV_OFFSET)))
+}
+
+/// Writes a snapshot to `dir` atomically: everything goes into `dir.tmp-<pid>` (its `state.json`
+/// last, carrying the checksums of the binary files), which then replaces `dir`. The previous
+/// snapshot stays as `dir.old` until the new one is in place, and a complete snapshot is never
+/// deleted before another is, so any sequence of kills loses at most the epoch in progress.
 pub fn save(dir: &Path, snapshot: &Snapshot<'_>) -> Result<()> {
     let tmp = PathBuf::from(format!("{}.tmp-{}", dir.display(), std::process::id()));
     let old = PathBuf::from(format!("{}.old", dir.display()));
@@ -97,22 +121,86 @@ pub fn save(dir: &Path, snapshot: &Snapshot<'_>) -> Result<()> {
     if let Some(optimizer) = &snapshot.optimizer {
         Tensor::write_safetensors(optimizer, tmp.join("optimizer.safetensors"))?;
     }
-    let text = serde_json::to_string_pretty(&snapshot.state).expect("JSON values serialise");
-    std::fs::write(tmp.join("state.json"), text).map_err(io(&tmp))?;
-    // Keep the previous snapshot as `.old` until the new one is in place.
-    let _ = std::fs::remove_dir_all(&old);
-    if dir.exists() {
+    let mut state = snapshot.state.clone();
+    let mut checksums = serde_json::Map::new();
+    for name in BINARIES {
+        if tmp.join(name).exists() {
+            checksums.insert(name.into(), json!(file_checksum(&tmp.join(name))?));
+        }
+    }
+    if let Value::Object(map) = &mut state {
+        map.insert("checksums".into(), Value::Object(checksums));
+    }
+    let text = serde_json::to_string_pretty(&state).expect("JSON values serialise");
+    write_file_atomic(&tmp.join("state.json"), text.as_bytes())?;
+    if dir.join("state.json").exists() {
+        // `dir` is complete: it becomes `.old` (replacing an older one) until `tmp` is in place.
+        let _ = std::fs::remove_dir_all(&old);
         std::fs::rename(dir, &old).map_err(io(dir))?;
+    } else {
+        // An earlier save was interrupted: `.old` may be the only complete snapshot; keep it.
+        let _ = std::fs::remove_dir_all(dir);
     }
     std::fs::rename(&tmp, dir).map_err(io(dir))?;
     let _ = std::fs::remove_dir_all(&old);
+    clean_stale_temporaries(dir);
     Ok(())
 }
 
-/// The snapshot folder to read: `dir`, or `dir.old` if a save was interrupted between its renames.
+/// `dir.tmp-<pid>` folders of processes that no longer exist (after a kill), complete or not.
+fn stale_temporaries(dir: &Path) -> Vec<PathBuf> {
+    let (Some(parent), Some(name)) = (dir.parent(), dir.file_name().and_then(|n| n.to_str())) else {
+        return Vec::new();
+    };
+    let prefix = format!("{name}.tmp-");
+    let Ok(entries) = std::fs::read_dir(if parent.as_os_str().is_empty() { Path::new(".") } else { parent }) else {
+        return Vec::new();
+    };
+    let mut found: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix(&prefix))
+                .and_then(|pid| pid.parse::<u32>().ok())
+                .is_some_and(|pid| pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists())
+        })
+        .map(|e| e.path())
+        .collect();
+    found.sort();
+    found
+}
+
+fn clean_stale_temporaries(dir: &Path) {
+    for stale in stale_temporaries(dir) {
+        let _ = std::fs::remove_dir_all(stale);
+    }
+}
+
+/// The snapshot folder to read: `dir`; else `dir.old` (a save interrupted between its renames);
+/// else a complete `dir.tmp-<pid>` left by a killed process (its `state.json` is written last).
 pub fn existing(dir: &Path) -> Option<PathBuf> {
     let old = PathBuf::from(format!("{}.old", dir.display()));
-    [dir.to_path_buf(), old].into_iter().find(|d| d.join("state.json").exists())
+    [dir.to_path_buf(), old]
+        .into_iter()
+        .chain(stale_temporaries(dir).into_iter().rev())
+        .find(|d| d.join("state.json").exists())
+}
+
+/// Checks the binary files of a snapshot against the checksums its `state.json` carries (written
+/// by [`save`]; snapshots from before checksums have none and are not checked).
+fn verify(dir: &Path, name: &str) -> Result<()> {
+    let state = read_state(dir)?;
+    let Some(expected) = state["checksums"][name].as_str() else { return Ok(()) };
+    let path = dir.join(name);
+    let actual = file_checksum(&path)?;
+    if actual != expected {
+        return Err(Error::Checkpoint {
+            path,
+            message: format!("checksum {actual} differs from {expected} recorded in state.json: the file is corrupt"),
+        });
+    }
+    Ok(())
 }
 
 /// Reads a snapshot's `state.json`.
@@ -124,11 +212,13 @@ pub fn read_state(dir: &Path) -> Result<Value> {
 
 /// Loads the weights of a snapshot into `vars`.
 pub fn load_weights(dir: &Path, vars: &mut VarStore) -> Result<()> {
+    verify(dir, "weights.safetensors")?;
     Ok(vars.load(dir.join("weights.safetensors"))?)
 }
 
 /// Reads a snapshot's optimizer moments.
 pub fn load_optimizer(dir: &Path) -> Result<Vec<(String, Tensor)>> {
+    verify(dir, "optimizer.safetensors")?;
     Ok(Tensor::read_safetensors(dir.join("optimizer.safetensors"))?)
 }
 
@@ -161,6 +251,47 @@ mod tests {
         assert_eq!(load_optimizer(&fallback).expect("reads")[0].0, "step");
         // Nothing at all: no snapshot.
         assert!(existing(&root.path().join("missing")).is_none());
+    }
+
+    #[test]
+    fn two_kills_in_a_row_lose_at_most_the_epoch_in_progress() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("latest");
+        let old = root.path().join("latest.old");
+        let vars = VarStore::new(tch::Device::Cpu);
+        let _w = vars.root().var("w", &[2], tch::nn::Init::Const(1.5));
+        save(&dir, &snapshot(&vars, 1)).expect("saves");
+        // First kill: between the two renames of a save, only `.old` is left.
+        std::fs::rename(&dir, &old).expect("rename");
+        assert_eq!(read_state(&existing(&dir).expect("old")).expect("reads")["epochs_done"], 1);
+        // The next save must not delete `.old` before its own snapshot is in place: a second kill
+        // right before its final rename leaves `.old` and a complete temporary.
+        save(&dir, &snapshot(&vars, 2)).expect("saves");
+        assert_eq!(read_state(&existing(&dir).expect("new")).expect("reads")["epochs_done"], 2);
+        assert!(!old.exists(), "the superseded snapshot is removed once the new one is in place");
+        // A complete temporary of a killed process, with nothing else left, is used.
+        let killed = root.path().join("latest.tmp-4294967295");
+        std::fs::rename(&dir, &killed).expect("rename");
+        assert_eq!(existing(&dir).expect("the temporary"), killed);
+        save(&dir, &snapshot(&vars, 3)).expect("saves");
+        assert!(!killed.exists(), "a killed process's temporary is cleaned up");
+    }
+
+    #[test]
+    fn a_flipped_byte_in_the_weights_is_an_error_naming_the_file() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("best");
+        let mut vars = VarStore::new(tch::Device::Cpu);
+        let _w = vars.root().var("w", &[64], tch::nn::Init::Const(1.5));
+        save(&dir, &snapshot(&vars, 1)).expect("saves");
+        load_weights(&dir, &mut vars).expect("intact");
+        let path = dir.join("weights.safetensors");
+        let mut bytes = std::fs::read(&path).expect("reads");
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0x01;
+        std::fs::write(&path, bytes).expect("writes");
+        let error = load_weights(&dir, &mut vars).expect_err("corrupt");
+        assert!(error.to_string().contains("weights.safetensors") && error.to_string().contains("corrupt"), "{error}");
     }
 
     #[test]

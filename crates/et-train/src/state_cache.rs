@@ -14,22 +14,11 @@ use et_model::EtState;
 use ndarray::ArrayView3;
 use serde_json::{Value, json};
 
-use crate::checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
+use crate::checkpoint::{FNV_OFFSET, et_state_from_json, et_state_json, fnv1a, write_file_atomic};
 use crate::error::Result;
 
 /// Bump when what a fit produces changes (descriptor, anchors or their JSON form).
 const FORMAT: u32 = 1;
-
-/// 64-bit FNV-1a: stable across Rust versions and platforms, unlike `std`'s hasher.
-fn fnv1a(bytes: impl IntoIterator<Item = u8>, mut hash: u64) -> u64 {
-    for b in bytes {
-        hash ^= u64::from(b);
-        hash = hash.wrapping_mul(0x100_0000_01b3);
-    }
-    hash
-}
-
-const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
 
 fn hash_array(a: ArrayView3<f64>, hash: u64) -> u64 {
     let shape = a.shape().iter().flat_map(|&d| (d as u64).to_le_bytes());
