@@ -86,6 +86,9 @@ fn scene_arrays(scene: &SceneInput, index: usize) -> Result<(Array4<f64>, Array3
 
 /// Scores every scene of a predictions file.
 pub fn evaluate_file(path: &Path, collision_distance: f64) -> Result<PedMetrics> {
+    if !(collision_distance > 0.0 && collision_distance.is_finite()) {
+        bail!("--collision-distance {collision_distance}: must be a positive, finite distance");
+    }
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let input: Input = serde_json::from_str(&text).with_context(|| {
         format!("{}: expected {{\"scenes\":[{{\"obs\"?,\"gt\":[N][T][2],\"pred\":[S][N][T][2]}}]}}", path.display())

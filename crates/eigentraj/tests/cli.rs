@@ -112,3 +112,17 @@ fn both_figures_are_written_as_png_and_svg() {
         }
     }
 }
+
+#[test]
+fn evaluate_refuses_a_collision_distance_that_is_not_a_positive_distance() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = dir.path().join("pred.json");
+    std::fs::write(&input, predictions().to_string()).expect("write");
+    for distance in ["0", "-0.2", "NaN"] {
+        // `=` so that clap takes "-0.2" as the value, not as an option.
+        let option = format!("--collision-distance={distance}");
+        let o = eigentraj(&["evaluate", "--predictions", input.to_str().expect("utf8"), &option]);
+        assert!(!o.status.success(), "{distance} accepted");
+        assert!(stderr(&o).contains("--collision-distance"), "{distance}: {}", stderr(&o));
+    }
+}

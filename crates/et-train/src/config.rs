@@ -143,7 +143,10 @@ impl TrainConfig {
     /// Parses a JSON config; unknown keys and wrong types are errors naming the file.
     pub fn from_json(text: &str, origin: &str) -> Result<Self> {
         let config: Self = serde_json::from_str(text).map_err(|e| Error::Config(format!("{origin}: {e}")))?;
-        config.validated()
+        config.validated().map_err(|e| match e {
+            Error::Config(message) => Error::Config(format!("{origin}: {message}")),
+            other => other,
+        })
     }
 
     /// Checks ranges and combinations.
@@ -179,6 +182,9 @@ impl TrainConfig {
         }
         if !(self.lr > 0.0 && self.weight_decay >= 0.0 && self.clip_grad.is_none_or(|c| c > 0.0)) {
             return bad("lr must be positive, weight_decay non-negative, clip_grad positive".into());
+        }
+        if !(self.lr_schd_gamma > 0.0 && self.lr_schd_gamma.is_finite()) {
+            return bad(format!("lr_schd_gamma = {}: must be positive and finite", self.lr_schd_gamma));
         }
         if self.space == Space::Euclidean && self.batching.is_some() {
             return bad(
@@ -271,6 +277,14 @@ mod tests {
 
     fn et_stgcnn_sizes(n_txpcnn: usize) -> et_stgcnn::EtStgcnnConfig {
         et_stgcnn::EtStgcnnConfig { n_txpcnn }
+    }
+
+    #[test]
+    fn range_errors_name_the_file_and_a_non_positive_gamma_is_refused() {
+        for (json, field) in [(r#"{"lr_schd_gamma": 0}"#, "lr_schd_gamma"), (r#"{"lr": -1}"#, "lr")] {
+            let error = TrainConfig::from_json(json, "configs/bad.json").expect_err("out of range").to_string();
+            assert!(error.contains("configs/bad.json") && error.contains(field), "{error}");
+        }
     }
 
     #[test]
