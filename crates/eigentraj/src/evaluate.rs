@@ -99,7 +99,20 @@ pub fn evaluate_file(path: &Path, collision_distance: f64) -> Result<PedMetrics>
     let mut all = PedMetrics::default();
     for (index, scene) in input.scenes.iter().enumerate() {
         let (pred, gt) = scene_arrays(scene, index).with_context(|| path.display().to_string())?;
-        all.extend(PedMetrics::of_scene(pred.view(), gt.view(), collision_distance)?);
+        let metrics = PedMetrics::of_scene(pred.view(), gt.view(), collision_distance)?;
+        let values = [&metrics.ade, &metrics.fde, &metrics.tcc, &metrics.col];
+        if let Some(ped) = (0..metrics.len()).find(|&i| values.iter().any(|v| !v[i].is_finite())) {
+            bail!(
+                "{}: scene {index}, pedestrian {ped}: a metric is not finite (coordinates too large, or NaN)",
+                path.display()
+            );
+        }
+        all.extend(metrics);
+    }
+    let mean = all.mean();
+    let means = [mean.ade, mean.fde, mean.tcc, mean.col, mean.jade, mean.jfde, mean.ade_of_best_fde];
+    if means.iter().any(|v| !v.is_finite()) {
+        bail!("{}: a mean metric is not finite (coordinates too large, or NaN)", path.display());
     }
     Ok(all)
 }

@@ -126,3 +126,17 @@ fn evaluate_refuses_a_collision_distance_that_is_not_a_positive_distance() {
         assert!(stderr(&o).contains("--collision-distance"), "{distance}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn evaluate_refuses_values_whose_errors_overflow() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = dir.path().join("pred.json");
+    let mut huge = predictions();
+    huge["scenes"][0]["pred"][0][1][2] = json!([1e308, -1e308]);
+    huge["scenes"][0]["pred"][1][1][2] = json!([1e308, -1e308]);
+    huge["scenes"][0]["gt"][1][2] = json!([-1e308, 1e308]);
+    std::fs::write(&input, huge.to_string()).expect("write");
+    let o = eigentraj(&["evaluate", "--predictions", input.to_str().expect("utf8")]);
+    assert!(!o.status.success(), "overflow accepted: {}", String::from_utf8_lossy(&o.stdout));
+    assert!(stderr(&o).contains("pred.json") && stderr(&o).contains("pedestrian 1"), "{}", stderr(&o));
+}

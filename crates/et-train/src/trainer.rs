@@ -775,7 +775,19 @@ impl Trained {
                 })
             }
         };
-        Ok(to_array4(&futures.to_kind(Kind::Float)))
+        let futures = to_array4(&futures.to_kind(Kind::Float));
+        if futures.iter().any(|v| !v.is_finite()) {
+            let largest = obs.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            return Err(Error::Config(format!(
+                "the prediction is not finite: {}",
+                if !largest.is_finite() || largest > f64::from(f32::MAX) / 1e6 {
+                    format!("an observed coordinate ({largest:e}) is outside what the float32 model can represent")
+                } else {
+                    "the checkpoint's weights are not finite (a diverged or corrupt model)".to_string()
+                }
+            )));
+        }
+        Ok(futures)
     }
 }
 

@@ -54,3 +54,33 @@ fn a_stored_state_of_the_wrong_shape_is_an_error_naming_the_file() {
         assert!(error.to_string().contains("state.json"), "{what}: {error}");
     }
 }
+
+#[test]
+fn a_prediction_that_is_not_finite_is_an_error_naming_the_cause() {
+    let root = tempfile::tempdir().expect("tempdir");
+    train(&config(), root.path(), &options(8, None)).expect("trains");
+    let best = root.path().join("best");
+    let trained = load_trained(&best, tch::Device::Cpu).expect("loads");
+    let mut obs = ndarray::Array3::<f64>::zeros((2, 8, 2));
+    for t in 0..8 {
+        obs[[0, t, 0]] = t as f64 * 0.4;
+        obs[[1, t, 1]] = t as f64 * 0.3;
+    }
+    trained.predict(obs.view()).expect("a sane scene predicts");
+    obs[[1, 7, 0]] = 1e39;
+    let error = trained.predict(obs.view()).expect_err("1e39 overflows float32");
+    assert!(error.to_string().contains("observed coordinate"), "{error}");
+
+    // Weights with a NaN (written as a diverged run would leave them, with no checksum to fail).
+    let weights = best.join("weights.safetensors");
+    let mut tensors = tch::Tensor::read_safetensors(&weights).expect("reads");
+    let _ = tensors[0].1.fill_(f64::NAN);
+    tch::Tensor::write_safetensors(&tensors, &weights).expect("writes");
+    let state_path = best.join("state.json");
+    let mut state: Value = serde_json::from_str(&std::fs::read_to_string(&state_path).expect("reads")).expect("json");
+    state.as_object_mut().expect("object").remove("checksums");
+    std::fs::write(&state_path, state.to_string()).expect("writes");
+    let trained = load_trained(&best, tch::Device::Cpu).expect("loads");
+    let error = trained.test(Some(2)).expect_err("NaN weights");
+    assert!(error.to_string().contains("weights are not finite"), "{error}");
+}
