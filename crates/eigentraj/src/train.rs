@@ -103,10 +103,20 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         state_cache: (!args.no_state_cache).then(|| args.state_cache.clone()),
     };
     let summary = train(&config, &args.dir, &options)?;
+    let metric = match config.space {
+        et_train::Space::Et => "validation min-FDE (m)",
+        et_train::Space::Euclidean => "validation NLL",
+    };
     println!(
-        "epochs {}{}  best validation metric {:.4} (epoch {})  {:.2} s per training epoch",
+        "epochs {}{}  best {metric} {:.4} (epoch {})  {:.2} s per training epoch",
         summary.epochs,
-        if summary.finished { " (finished)" } else { " (resumable)" },
+        if summary.stopped_early {
+            " (stopped early)"
+        } else if summary.finished {
+            " (finished)"
+        } else {
+            " (resumable)"
+        },
         summary.best_val,
         summary.best_epoch,
         summary.train_seconds_per_epoch

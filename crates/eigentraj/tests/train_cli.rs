@@ -34,6 +34,12 @@ fn train_test_and_predict_work_end_to_end() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("\"lr_schd_step\": 64"), "defaults are printed: {}", stderr(&o));
+    // Piped (not a terminal): one line per phase and per epoch, naming the metric and its unit.
+    for line in ["loaded 20 train and 20 val scenes of zara1", "ET descriptor and anchors of", "epoch 1/1  loss"] {
+        assert!(stderr(&o).contains(line), "no {line:?} in: {}", stderr(&o));
+    }
+    assert!(stderr(&o).contains("val min-FDE") && stderr(&o).contains(" m  best"), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("best validation min-FDE (m)"));
 
     let o = eigentraj(&["test", "--checkpoint", &p("run/best"), "--json", &p("metrics.json")]);
     assert!(o.status.success(), "{}", stderr(&o));

@@ -46,7 +46,8 @@ pub struct RunOptions {
     pub scene_limit: Option<usize>,
     /// Stop after this many epochs in this invocation (the run stays resumable).
     pub stop_after: Option<usize>,
-    /// Show a progress bar.
+    /// Report progress on stderr: a bar on a terminal; otherwise (a log file) one line per phase
+    /// and per epoch.
     pub progress: bool,
     /// Also keep the weights of every epoch, as `dir/epochs/NNN` (for studying how test metrics
     /// move between epochs; they are never used for selection).
@@ -263,8 +264,21 @@ fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Opti
 pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<TrainSummary> {
     tch::set_num_threads(1);
     let _lock = crate::lock::RunLock::acquire(dir)?;
+    let phase = |what: String| {
+        if options.progress {
+            eprintln!("{what}");
+        }
+    };
+    let started = Instant::now();
     let train_data = load_split(config, Split::Train, options.scene_limit)?;
     let val_data = load_split(config, Split::Val, options.scene_limit)?;
+    phase(format!(
+        "loaded {} train and {} val scenes of {} in {:.1} s",
+        train_data.scenes.len(),
+        val_data.scenes.len(),
+        config.dataset,
+        started.elapsed().as_secs_f64()
+    ));
     let resumed = checkpoint::existing(&dir.join("latest"));
     let record = resumed.as_deref().map(read_record).transpose()?;
     if let (Some(record), Some(snapshot)) = (&record, &resumed) {
@@ -293,10 +307,19 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                     let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
                     let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
                     let (k, static_dist) = (config.k, config.static_dist());
-                    let state = match &options.state_cache {
-                        Some(dir) => StateCache::new(dir).fit(obs.view(), fut.view(), k, static_dist, &anchors)?.0,
-                        None => EtState::fit(obs.view(), fut.view(), k, static_dist, &anchors)?,
+                    let (state, how) = match &options.state_cache {
+                        Some(dir) => {
+                            let (state, outcome) =
+                                StateCache::new(dir).fit(obs.view(), fut.view(), k, static_dist, &anchors)?;
+                            (state, format!("{outcome:?} in {}", dir.display()).to_lowercase())
+                        }
+                        None => (EtState::fit(obs.view(), fut.view(), k, static_dist, &anchors)?, "no cache".into()),
                     };
+                    phase(format!(
+                        "ET descriptor and anchors of {} trajectories in {:.1} s ({how})",
+                        obs.shape()[0],
+                        started.elapsed().as_secs_f64()
+                    ));
                     (state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };
@@ -458,7 +481,16 @@ fn run_epochs(
         }
         let snapshot = Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state };
         checkpoint::save(&dir.join("latest"), &snapshot)?;
-        bar.set_message(format!("loss {loss:.4}  val {val:.4}  best {best:.4}"));
+        let metric = if config.space == Space::Et { "val min-FDE" } else { "val NLL" };
+        let line = format!(
+            "loss {loss:.4}  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
+            if config.space == Space::Et { " m" } else { "" },
+            record.best_epoch.unwrap_or(epoch),
+        );
+        if bar.is_hidden() && options.progress {
+            eprintln!("epoch {}/{}  {line}", epoch + 1, config.num_epochs);
+        }
+        bar.set_message(line);
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -670,8 +702,9 @@ pub fn train_collated_epoch(
     Ok(total / batches.len().max(1) as f64)
 }
 
+/// A bar when `show` and stderr is a terminal; hidden otherwise (the epoch loop then prints lines).
 fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
-    if !show {
+    if !show || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(total as u64).with_position(done as u64);

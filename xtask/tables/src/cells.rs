@@ -217,6 +217,7 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
     eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
     let options = RunOptions {
         device,
+        progress: true,
         provenance: provenance(0.0, json!({})),
         state_cache: Some(STATE_CACHE.into()),
         ..RunOptions::default()
