@@ -370,6 +370,16 @@ fn gcs_recordings(data_root: &Path, split: Split) -> Result<Vec<Recording>> {
     let mut index_of: HashMap<u64, usize> = HashMap::new();
     for r in &raw {
         let (ped, frame) = (r.frame, r.ped);
+        // Frame ids are non-negative integers; anything else would make the interpolation below
+        // walk an absurd range (a frame of −1e17 once grew the process past 4.5 GB).
+        if !(frame >= 0.0 && frame.fract() == 0.0) {
+            return Err(Error::Malformed {
+                path: path.clone(),
+                line: r.line,
+                expected: "a non-negative integer frame id in the second column".into(),
+                found: format!("{frame}"),
+            });
+        }
         if frame > GCS_LAST_FRAME {
             continue;
         }

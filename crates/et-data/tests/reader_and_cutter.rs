@@ -148,3 +148,17 @@ fn dataset_and_split_names_parse_and_reject_unknown_ones() {
     let message = "zara3".parse::<Dataset>().expect_err("unknown").to_string();
     assert!(message.contains("eth, hotel, univ, zara1, zara2, sdd, gcs"), "{message}");
 }
+
+#[test]
+fn an_absurd_gcs_frame_id_is_an_error_naming_the_line_not_an_endless_interpolation() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let raw = root.path().join("gcs/raw");
+    std::fs::create_dir_all(&raw).expect("dir");
+    // ped_id frame x y; the third row's frame is −1e17.
+    std::fs::write(raw.join("annotations.tsv"), "# ped frame x y\n1 0 10 20\n1 20 12 22\n2 -1e17 5 5\n")
+        .expect("write");
+    let config = SequenceConfig::default();
+    let error = Dataset::Gcs.load(root.path(), Split::Train, &config).expect_err("absurd frame");
+    let message = error.to_string();
+    assert!(message.contains("annotations.tsv:4") && message.contains("frame id"), "{message}");
+}
