@@ -16,6 +16,10 @@
 //! # Ok::<(), et_anchors::Error>(())
 //! ```
 
+/// The `ndarray` this crate's API uses (0.16): depend on it through this re-export, so that your
+/// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
+pub use ndarray;
+
 use et_descriptor::{EtDescriptor, EtSpace, flatten, normalize};
 use linfa::DatasetBase;
 use linfa::prelude::Fit;

@@ -11,6 +11,10 @@
 //!
 //! Every error names the file and, where there is one, the line and what was expected.
 
+/// The `ndarray` this crate's API uses (0.16): depend on it through this re-export, so that your
+/// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
+pub use ndarray;
+
 mod batching;
 mod dataset;
 mod error;

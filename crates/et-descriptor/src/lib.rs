@@ -19,6 +19,10 @@
 //! # Ok::<(), et_descriptor::Error>(())
 //! ```
 
+/// The `ndarray` this crate's API uses (0.16): depend on it through this re-export, so that your
+/// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
+pub use ndarray;
+
 // Links OpenBLAS, the LAPACK behind ndarray-linalg.
 extern crate openblas_src;
 

@@ -18,6 +18,10 @@
 //! # Ok::<(), et_metrics::Error>(())
 //! ```
 
+/// The `ndarray` this crate's API uses (0.16): depend on it through this re-export, so that your
+/// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
+pub use ndarray;
+
 use ndarray::{Array3, ArrayView3, ArrayView4, Axis};
 
 /// Errors of the metrics.

@@ -26,6 +26,10 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+/// The `ndarray` this crate's API uses (0.16): depend on it through this re-export, so that your
+/// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
+pub use ndarray;
+
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtSpace, NormParams, with_y_mirror};
