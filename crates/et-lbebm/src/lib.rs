@@ -30,10 +30,8 @@
 //! # Ok::<(), et_backbone::Error>(())
 //! ```
 
-mod mlp;
-
+use et_backbone::layers::{Mlp, Trace, record};
 use et_backbone::{Backbone, EtInput};
-use mlp::{Mlp, Trace, record};
 use tch::{Tensor, nn};
 
 /// The registry name of this backbone.
@@ -178,10 +176,10 @@ impl EtLbebm {
         record(trace, || "pre.past".into(), &past);
         record(trace, || "pre.generated_dest".into(), &dest);
 
-        let past_features = self.encoder_past.forward_traced(&past, trace, "encoder_past");
-        let dest_features = self.encoder_dest.forward_traced(&dest, trace, "encoder_dest");
+        let past_features = self.encoder_past.forward_traced(&past, trace, "encoder_past", "");
+        let dest_features = self.encoder_dest.forward_traced(&dest, trace, "encoder_dest", "");
         let features = Tensor::cat(&[past_features, dest_features], 1); // (N, 2·fdim)
-        let raw = self.predictor.forward_traced(&features, trace, "predictor"); // (N, k·S)
+        let raw = self.predictor.forward_traced(&features, trace, "predictor", ""); // (N, k·S)
         record(trace, || "raw_out".into(), &raw);
         // Column = coefficient · S + sample.
         Ok(raw.view([n, self.k, self.samples]).permute([1, 0, 2]))

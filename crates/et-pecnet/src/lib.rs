@@ -34,10 +34,8 @@
 //! # Ok::<(), et_backbone::Error>(())
 //! ```
 
-mod mlp;
-
+use et_backbone::layers::{Mlp, Trace, record};
 use et_backbone::{Backbone, EtInput};
-use mlp::{Mlp, Trace, record};
 use tch::{Tensor, nn};
 
 /// The registry name of this backbone.
