@@ -2,7 +2,7 @@
 //! shared by every table that reports it (Table 2's ET cells are Table 3's). A cell trains
 //! resumably; a finished one (`cell.json` with all its epochs) is skipped.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
@@ -13,6 +13,68 @@ use crate::provenance::provenance;
 
 /// Fitted ET states shared by every cell on the same split (git-ignored).
 pub const STATE_CACHE: &str = "runs/cache/et-state";
+
+/// How a table command runs its cells: the options every table shares.
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Epochs per cell (default: the recipe's, 256 in ET space and 250 for Euclidean STGCNN).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seeds to train, comma-separated (the report shows every finished seed).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seeds: Vec<u64>,
+    /// Early stopping after this many epochs without improvement (a recorded recipe change: the
+    /// cells are named `…-p<P>` and footnoted in the table); unset trains every epoch.
+    #[arg(long)]
+    pub patience: Option<usize>,
+    /// Cells trained at once (each in its own process, on one thread).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Only print the table from the finished cells (results/ is left as it is unless --write).
+    #[arg(long)]
+    report_only: bool,
+    /// With --report-only: also rewrite the committed table files.
+    #[arg(long, requires = "report_only")]
+    write: bool,
+    /// Print one self-contained command per cell asked for that has not finished (for a
+    /// scheduler to run anywhere; cells merge by their folders), then stop.
+    #[arg(long)]
+    list_cells: bool,
+    /// Where cells and the table go.
+    #[arg(long, default_value = "results")]
+    pub out_dir: PathBuf,
+}
+
+impl RunArgs {
+    /// `<out_dir>/cells`.
+    pub fn cells_dir(&self) -> PathBuf {
+        self.out_dir.join("cells")
+    }
+
+    /// Checks every cell's recipe before anything runs, then either prints the missing cells'
+    /// commands (`--list-cells`: returns `None`, nothing to report) or trains the missing cells
+    /// (unless `--report-only`) and returns whether the report is to be written.
+    pub fn execute(&self, cells: &[Cell]) -> Result<Option<bool>> {
+        for cell in cells {
+            cell.config(self.epochs)?;
+        }
+        let cells_dir = self.cells_dir();
+        if self.list_cells {
+            list_missing(cells, &cells_dir, self.epochs, &self.device)?;
+            return Ok(None);
+        }
+        if !self.report_only {
+            let failures = run_missing(cells, &cells_dir, self.epochs, &self.device, self.jobs);
+            if !failures.is_empty() {
+                eprintln!("cells that failed: {failures:?}");
+            }
+        }
+        Ok(Some(!self.report_only || self.write))
+    }
+}
 
 /// One cell.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,15 +4,13 @@
 //! invocation trained.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Result, bail};
 use et_train::{Space, write_file_atomic};
 use serde_json::{Value, json};
 
-use crate::cells::{
-    Cell, check_backbones, check_datasets, list_missing, mean_std, parse_spaces, run_missing, space_name,
-};
+use crate::cells::{Cell, RunArgs, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
 use crate::paper::{self, SCENES};
 use crate::provenance::provenance;
 
@@ -28,35 +26,8 @@ pub struct Args {
     /// et, euclidean or both.
     #[arg(long, default_value = "both")]
     space: String,
-    /// Epochs per cell (default: the recipe's, 256 in ET space and 250 for Euclidean STGCNN).
-    #[arg(long)]
-    epochs: Option<usize>,
-    /// Seeds to train, comma-separated (the report shows every finished seed).
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    seeds: Vec<u64>,
-    /// Early stopping after this many epochs without improvement (a recorded recipe change: the
-    /// cells are named `…-p<P>` and footnoted in the table); unset trains every epoch.
-    #[arg(long)]
-    patience: Option<usize>,
-    /// Cells trained at once (each in its own process, on one thread).
-    #[arg(long, default_value_t = 1)]
-    jobs: usize,
-    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
-    #[arg(long, default_value = "cpu")]
-    device: String,
-    /// Only print the table from the finished cells (results/ is left as it is unless --write).
-    #[arg(long)]
-    report_only: bool,
-    /// With --report-only: also rewrite the committed table files.
-    #[arg(long, requires = "report_only")]
-    write: bool,
-    /// Print one self-contained command per cell asked for that has not finished (for a
-    /// scheduler to run anywhere; cells merge by their folders), then stop.
-    #[arg(long)]
-    list_cells: bool,
-    /// Where cells and the table go.
-    #[arg(long, default_value = "results")]
-    out_dir: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 /// How far our ADE and FDE may be from the paper's (metres): the acceptance band of the
@@ -80,33 +51,20 @@ pub fn run(args: &Args) -> Result<()> {
         }
         for dataset in &args.datasets {
             for &space in &spaces {
-                for &seed in &args.seeds {
+                for &seed in &args.run.seeds {
                     cells.push(Cell {
                         backbone: backbone.clone(),
                         space,
                         dataset: dataset.clone(),
                         seed,
-                        patience: args.patience,
+                        patience: args.run.patience,
                     });
                 }
             }
         }
     }
-    // Every cell's recipe is checked before any training starts.
-    for cell in &cells {
-        cell.config(args.epochs)?;
-    }
-    let cells_dir = args.out_dir.join("cells");
-    if args.list_cells {
-        return list_missing(&cells, &cells_dir, args.epochs, &args.device);
-    }
-    if !args.report_only {
-        let failures = run_missing(&cells, &cells_dir, args.epochs, &args.device, args.jobs);
-        if !failures.is_empty() {
-            eprintln!("cells that failed: {failures:?}");
-        }
-    }
-    report(&cells_dir, &args.out_dir, !args.report_only || args.write)
+    let Some(write) = args.run.execute(&cells)? else { return Ok(()) };
+    report(&args.run.cells_dir(), &args.run.out_dir, write)
 }
 
 /// Every finished cell of the given backbones on the five scenes, any seed, in name order.

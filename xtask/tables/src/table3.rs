@@ -2,13 +2,13 @@
 //! the paper's, with the other methods' rows quoted from the paper and marked as quoted. The ET
 //! cells are the same `results/cells/<backbone>-et-<scene>-s<seed>` as Table 2's.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Result;
 use et_train::{Space, write_file_atomic};
 use serde_json::json;
 
-use crate::cells::{Cell, check_backbones, list_missing, run_missing};
+use crate::cells::{Cell, RunArgs, check_backbones};
 use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
 use crate::provenance::provenance;
 use crate::table2::{Finished, cells_table, finished_cells};
@@ -19,35 +19,8 @@ pub struct Args {
     /// ET backbones to train, comma-separated (default: all six; the report shows every one).
     #[arg(long, value_delimiter = ',', default_value = "stgcnn,agentformer,implicit,sgcn,pecnet,lbebm")]
     backbone: Vec<String>,
-    /// Epochs per cell (default: the reference's 256).
-    #[arg(long)]
-    epochs: Option<usize>,
-    /// Seeds to train, comma-separated (the report shows every finished seed).
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    seeds: Vec<u64>,
-    /// Early stopping after this many epochs without improvement (a recorded recipe change: the
-    /// cells are named `…-p<P>` and footnoted in the table); unset trains every epoch.
-    #[arg(long)]
-    patience: Option<usize>,
-    /// Cells trained at once (each in its own process, on one thread).
-    #[arg(long, default_value_t = 1)]
-    jobs: usize,
-    /// cpu, or cuda where a CUDA libtorch and a GPU exist.
-    #[arg(long, default_value = "cpu")]
-    device: String,
-    /// Only print the table from the finished cells (results/ is left as it is unless --write).
-    #[arg(long)]
-    report_only: bool,
-    /// With --report-only: also rewrite the committed table files.
-    #[arg(long, requires = "report_only")]
-    write: bool,
-    /// Print one self-contained command per cell asked for that has not finished (for a
-    /// scheduler to run anywhere; cells merge by their folders), then stop.
-    #[arg(long)]
-    list_cells: bool,
-    /// Where cells and the table go.
-    #[arg(long, default_value = "results")]
-    out_dir: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 /// Trains every missing ET cell asked for, then prints and writes the table.
@@ -56,31 +29,19 @@ pub fn run(args: &Args) -> Result<()> {
     let mut cells = Vec::new();
     for backbone in &args.backbone {
         for dataset in SCENES {
-            for &seed in &args.seeds {
+            for &seed in &args.run.seeds {
                 cells.push(Cell {
                     backbone: backbone.clone(),
                     space: Space::Et,
                     dataset: dataset.into(),
                     seed,
-                    patience: args.patience,
+                    patience: args.run.patience,
                 });
             }
         }
     }
-    for cell in &cells {
-        cell.config(args.epochs)?;
-    }
-    let cells_dir = args.out_dir.join("cells");
-    if args.list_cells {
-        return list_missing(&cells, &cells_dir, args.epochs, &args.device);
-    }
-    if !args.report_only {
-        let failures = run_missing(&cells, &cells_dir, args.epochs, &args.device, args.jobs);
-        if !failures.is_empty() {
-            eprintln!("cells that failed: {failures:?}");
-        }
-    }
-    report(&cells_dir, &args.out_dir, !args.report_only || args.write)
+    let Some(write) = args.run.execute(&cells)? else { return Ok(()) };
+    report(&args.run.cells_dir(), &args.run.out_dir, write)
 }
 
 fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
