@@ -163,7 +163,7 @@ fn stale_temporaries(dir: &Path) -> Vec<PathBuf> {
                 .to_str()
                 .and_then(|n| n.strip_prefix(&prefix))
                 .and_then(|pid| pid.parse::<u32>().ok())
-                .is_some_and(|pid| pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists())
+                .is_some_and(|pid| pid != std::process::id() && !crate::lock::alive(pid))
         })
         .map(|e| e.path())
         .collect();

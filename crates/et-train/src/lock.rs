@@ -14,8 +14,9 @@ pub struct RunLock {
     path: PathBuf,
 }
 
-fn alive(pid: u32) -> bool {
-    // Linux: a live process has /proc/<pid>; elsewhere assume it is alive (never steal).
+/// Whether process `pid` may still be running. Linux: a live process has `/proc/<pid>`; where there
+/// is no `/proc`, every process counts as alive, so that nothing of a running process is taken.
+pub(crate) fn alive(pid: u32) -> bool {
     let proc = Path::new("/proc");
     !proc.exists() || proc.join(pid.to_string()).exists()
 }

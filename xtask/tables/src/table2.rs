@@ -186,20 +186,27 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
             }
         }
     }
+    finish_report(md, &finished, &missing, &out_dir.join("table2"), write)
+}
+
+/// Ends a table report: the count of finished cells, the missing ones by name and the cells'
+/// own table; prints it, and with `write` writes `<path>.md` and `<path>.json` (the cells and
+/// the provenance).
+pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], path: &Path, write: bool) -> Result<()> {
     md += &format!("\n{} cells finished.\n", finished.len());
     if !missing.is_empty() {
         md += &format!("\nMissing (no seed finished yet): {}.\n", missing.join(", "));
     }
     if !finished.is_empty() {
-        md += &cells_table(&finished);
+        md += &cells_table(finished);
     }
     println!("{md}");
     if !write {
         return Ok(());
     }
     let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
-    write_file_atomic(&out_dir.join("table2.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    Ok(write_file_atomic(&out_dir.join("table2.md"), md.as_bytes())?)
+    write_file_atomic(&path.with_extension("json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    Ok(write_file_atomic(&path.with_extension("md"), md.as_bytes())?)
 }
 
 /// One scene × space line of a backbone's section.

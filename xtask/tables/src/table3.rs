@@ -5,13 +5,11 @@
 use std::path::Path;
 
 use anyhow::Result;
-use et_train::{Space, write_file_atomic};
-use serde_json::json;
+use et_train::Space;
 
 use crate::cells::{Cell, RunArgs, check_backbones};
 use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
-use crate::provenance::provenance;
-use crate::table2::{Finished, cells_table, finished_cells};
+use crate::table2::{Finished, finish_report, finished_cells};
 
 /// Options of `cargo xtask reproduce table3`.
 #[derive(clap::Args)]
@@ -80,18 +78,5 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
         }
         md += "\n";
     }
-    md += &format!("\n{} ET cells finished.\n", finished.len());
-    if !missing.is_empty() {
-        md += &format!("\nMissing (no seed finished yet): {}.\n", missing.join(", "));
-    }
-    if !finished.is_empty() {
-        md += &cells_table(&finished);
-    }
-    println!("{md}");
-    if !write {
-        return Ok(());
-    }
-    let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
-    write_file_atomic(&out_dir.join("table3.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    Ok(write_file_atomic(&out_dir.join("table3.md"), md.as_bytes())?)
+    finish_report(md, &finished, &missing, &out_dir.join("table3"), write)
 }
