@@ -2,6 +2,7 @@
 //! datasets, and draw the paper's descriptor figures.
 
 mod evaluate;
+mod export;
 mod plot;
 mod stats;
 mod train;

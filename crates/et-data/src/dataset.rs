@@ -77,6 +77,8 @@ impl FromStr for Split {
 const PIXEL_SCALE: f64 = 20.0;
 /// Fraction of each SDD training recording's frame range that stays in train; the rest is val.
 pub const SDD_TRAIN_FRACTION: f64 = 0.8;
+/// Seconds between two time steps, in every dataset (ETH/UCY and SDD at 2.5 fps, GCS resampled).
+pub const TIME_STEP_S: f64 = 0.4;
 /// GCS: annotations past this frame are dropped ("officially only up to 100,000 frames are labeled").
 pub const GCS_LAST_FRAME: f64 = 100_000.0;
 /// GCS: the interpolation step in video frames (10 frames = 0.4 s at 25 fps).
@@ -193,11 +195,20 @@ impl FromStr for Dataset {
     }
 }
 
-/// The project's `data/` folder: `$EIGENTRAJ_DATA` if set, otherwise the workspace's own `data/`.
+/// The project's `data/` folder, looked up at run time: `$EIGENTRAJ_DATA` if set; else the
+/// nearest `data/` (holding `README.md` and `eth/`) in the working directory or one of its
+/// parents, so that an installed binary finds a clone's data when run inside it; else the
+/// workspace this crate was built in, if it still exists; else `./data`, whose absence the loader
+/// then reports by name.
 pub fn default_data_root() -> PathBuf {
-    std::env::var_os("EIGENTRAJ_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data"))
+    if let Some(root) = std::env::var_os("EIGENTRAJ_DATA") {
+        return PathBuf::from(root);
+    }
+    let is_data = |dir: &Path| dir.join("README.md").is_file() && dir.join("eth").is_dir();
+    let from_cwd =
+        std::env::current_dir().ok().and_then(|cwd| cwd.ancestors().map(|a| a.join("data")).find(|d| is_data(d)));
+    let built_in = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data");
+    from_cwd.or_else(|| is_data(&built_in).then_some(built_in)).unwrap_or_else(|| PathBuf::from("data"))
 }
 
 /// Observations and futures of several splits, stacked in order.

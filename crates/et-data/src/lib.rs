@@ -23,8 +23,8 @@ mod sequence;
 
 pub use batching::collated_batches;
 pub use dataset::{
-    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, default_data_root,
-    read_sdd_ratios, stack_splits,
+    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, TIME_STEP_S,
+    default_data_root, read_sdd_ratios, stack_splits,
 };
 pub use error::{Error, Result};
 pub use reader::{Row, parse_rows, read_rows};

@@ -30,9 +30,10 @@ impl Default for SequenceConfig {
 }
 
 impl SequenceConfig {
-    /// Total window length, `obs_len + pred_len`.
+    /// Total window length, `obs_len + pred_len` (saturating: a sum past `usize::MAX` is longer
+    /// than any recording, so it cuts no window).
     pub fn seq_len(&self) -> usize {
-        self.obs_len + self.pred_len
+        self.obs_len.saturating_add(self.pred_len)
     }
 }
 
@@ -41,8 +42,9 @@ impl SequenceConfig {
 pub struct Scene {
     /// Index of the source recording within its split (see `SplitData::files`).
     pub source: usize,
-    /// Frame id of the window's first frame.
-    pub start_frame: f64,
+    /// Frame ids of the window's `obs_len + pred_len` steps (consecutive unique frames of the
+    /// recording; gaps are not filled).
+    pub frames: Vec<f64>,
     /// Pedestrian ids, ascending (the order of the reference loader).
     pub ped_ids: Vec<f64>,
     /// Observed absolute positions.
@@ -104,9 +106,13 @@ pub fn quadratic_fit_sse(xs: &[f64], ys: &[f64]) -> f64 {
 /// window's frames; the scene is kept with at least `min_peds` qualifying pedestrians. Values are
 /// rounded to 4 decimals. A pedestrian listed twice in one frame is an error.
 pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &SequenceConfig) -> Result<Vec<Scene>> {
+    // `-0` and `0` are one id: they compare equal but sort, hash and search as two (a frame `-0`
+    // next to a frame `0` once indexed past the end of `by_frame`). Adding `0.0` maps `-0` to `0`.
+    let canonical: Vec<Row> = rows.iter().map(|r| Row { frame: r.frame + 0.0, ped: r.ped + 0.0, ..*r }).collect();
+    let rows = canonical.as_slice();
     let mut frames: Vec<f64> = rows.iter().map(|r| r.frame).collect();
     frames.sort_by(f64::total_cmp);
-    frames.dedup();
+    frames.dedup_by(|a, b| a.total_cmp(b).is_eq());
 
     let mut by_frame: Vec<Vec<&Row>> = vec![Vec::new(); frames.len()];
     let mut seen: HashMap<(u64, u64), usize> = HashMap::with_capacity(rows.len());
@@ -139,7 +145,7 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
         window.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         // Qualifying pedestrians: exactly one row per frame of the window.
         let qualifying: Vec<&[(f64, usize, &Row)]> =
-            window.chunk_by(|a, b| a.0 == b.0).filter(|group| group.len() == seq_len).collect();
+            window.chunk_by(|a, b| a.0.total_cmp(&b.0).is_eq()).filter(|group| group.len() == seq_len).collect();
         if qualifying.len() < config.min_peds {
             continue;
         }
@@ -163,7 +169,7 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
         }
         scenes.push(Scene {
             source,
-            start_frame: frames[start],
+            frames: frames[start..start + seq_len].to_vec(),
             ped_ids: qualifying.iter().map(|g| g[0].0).collect(),
             obs,
             fut,

@@ -98,7 +98,7 @@ fn cutter_keeps_windows_with_two_pedestrians_present_throughout() {
     assert_eq!(scenes[0].obs.dim(), (2, 8, 2));
     assert_eq!(scenes[0].fut.dim(), (2, 12, 2));
     assert_eq!(scenes[0].fut[[0, 11, 0]], 19.0 * 0.3);
-    assert_eq!(scenes[0].start_frame, 0.0);
+    assert_eq!(scenes[0].frames, (0..20).map(|t| f64::from(t * 10)).collect::<Vec<_>>());
 }
 
 #[test]
@@ -109,6 +109,8 @@ fn consecutive_unique_frames_are_time_steps_even_across_gaps() {
     let scenes =
         cut_sequences(&parse(&text).expect("valid"), Path::new("s"), 0, &SequenceConfig::default()).expect("cut");
     assert_eq!(scenes.len(), 1);
+    let expected: Vec<f64> = (0..10).chain(20..30).map(|t| f64::from(t * 10)).collect();
+    assert_eq!(scenes[0].frames, expected);
 }
 
 #[test]

@@ -224,7 +224,9 @@ impl TrainConfig {
     /// alone, so a resumed run stops where an uninterrupted one would.
     pub fn stops_early(&self, epochs_done: usize, best_epoch: Option<usize>) -> bool {
         match (self.patience, best_epoch) {
-            (Some(patience), Some(best)) => epochs_done >= best + 1 + patience,
+            // Saturating: `best + 1 + patience` wrapped for a huge patience (`u64::MAX` as "never")
+            // and stopped the run at once (release) or panicked (debug).
+            (Some(patience), Some(best)) => epochs_done >= best.saturating_add(1).saturating_add(patience),
             _ => false,
         }
     }

@@ -10,7 +10,7 @@ use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
 use et_stgcnn::EuclideanStgcnn;
 use indicatif::{ProgressBar, ProgressStyle};
-use serde_json::{Value, json};
+use serde_json::Value;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -716,6 +716,39 @@ fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
     bar
 }
 
+/// One test scene: where it comes from, what was observed, what happened and what was predicted.
+#[derive(Debug, Clone)]
+pub struct ScenePrediction {
+    /// The recording the scene was cut from.
+    pub file: PathBuf,
+    /// Frame ids of the window: `obs_len` observed steps, then `pred_len` future steps.
+    pub frames: Vec<f64>,
+    /// Pedestrian ids, in the order of the arrays' pedestrian axis.
+    pub ped_ids: Vec<f64>,
+    /// Observed positions.
+    ///
+    /// # Shapes
+    /// `(N, T_obs, 2)`
+    pub obs: ndarray::Array3<f64>,
+    /// Ground-truth future positions.
+    ///
+    /// # Shapes
+    /// `(N, T_pred, 2)`
+    pub fut: ndarray::Array3<f64>,
+    /// Predicted futures.
+    ///
+    /// # Shapes
+    /// `(S, N, T_pred, 2)`
+    pub pred: ndarray::Array4<f64>,
+}
+
+impl ScenePrediction {
+    /// Its test metrics per pedestrian (collisions within the reference's 0.2 m).
+    pub fn metrics(&self) -> Result<PedMetrics> {
+        Ok(PedMetrics::of_scene(self.pred.view(), self.fut.view(), COLLISION_DISTANCE)?)
+    }
+}
+
 /// The learned model of a snapshot.
 enum TrainedModel {
     Et(Box<EigenTrajectory>),
@@ -772,14 +805,31 @@ impl Trained {
     /// [`Trained::test`] with another sampling seed, to measure how much the sampled metrics of
     /// the Euclidean baseline vary (the ET model is deterministic and ignores it).
     pub fn test_with_sampling_seed(&self, limit: Option<usize>, seed: u64) -> Result<PedMetrics> {
+        let mut all = PedMetrics::default();
+        for scene in self.test_predictions(limit, seed)? {
+            all.extend(scene.metrics()?);
+        }
+        Ok(all)
+    }
+
+    /// The predictions behind [`Trained::test_with_sampling_seed`], scene by scene, with the
+    /// recording, frame ids and pedestrian ids each comes from.
+    pub fn test_predictions(&self, limit: Option<usize>, seed: u64) -> Result<Vec<ScenePrediction>> {
         let test = load_split(&self.config, Split::Test, limit)?;
         seeded(seed as i64, || {
-            let mut all = PedMetrics::default();
-            for scene in &test.scenes {
-                let futures = self.predict(scene.obs.view())?;
-                all.extend(PedMetrics::of_scene(futures.view(), scene.fut.view(), COLLISION_DISTANCE)?);
-            }
-            Ok(all)
+            test.scenes
+                .into_iter()
+                .map(|scene| {
+                    Ok(ScenePrediction {
+                        pred: self.predict(scene.obs.view())?,
+                        file: test.files[scene.source].clone(),
+                        frames: scene.frames,
+                        ped_ids: scene.ped_ids,
+                        obs: scene.obs,
+                        fut: scene.fut,
+                    })
+                })
+                .collect()
         })
     }
 
@@ -822,14 +872,4 @@ impl Trained {
         }
         Ok(futures)
     }
-}
-
-/// The metrics of a run as JSON, in `evaluate`'s shape.
-pub fn metrics_json(metrics: &PedMetrics) -> Value {
-    let m = metrics.mean();
-    json!({
-        "per_ped": {"ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col},
-        "mean": {"ade": m.ade, "fde": m.fde, "tcc": m.tcc, "col": m.col, "jade": m.jade, "jfde": m.jfde, "ade_of_best_fde": m.ade_of_best_fde},
-        "pedestrians": metrics.len(),
-    })
 }

@@ -7,10 +7,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use et_train::{Batching, RunOptions, TrainConfig, train, write_file_atomic};
+use et_train::{Batching, RunOptions, TrainConfig, train};
 use serde_json::{Value, json};
 
 use crate::cells::check_backbones;
+use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
 /// Options of `cargo xtask bench epochs`.
@@ -102,5 +103,5 @@ pub fn run(args: &Args) -> Result<()> {
     let value = json!({"rows": rows, "dataset": args.dataset, "provenance": provenance(0.0, json!({}))});
     let name = format!("epochs-{}", args.dataset);
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    Ok(write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?)
+    write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())
 }

@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
-use et_train::{RunOptions, Space, TrainConfig, load_trained, train, write_file_atomic};
+use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
+use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
 /// Fitted ET states shared by every cell on the same split (git-ignored).

@@ -6,10 +6,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use et_train::{TrainConfig, write_file_atomic};
+use et_train::TrainConfig;
 use serde_json::{Value, json};
 
 use crate::cells::Cell;
+use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
 /// Options of `cargo xtask study patience`.
@@ -108,7 +109,7 @@ pub fn run(args: &Args) -> Result<()> {
     let studies = args.out_dir.join("studies");
     let value = json!({"cells": rows, "provenance": provenance(0.0, json!({}))});
     write_file_atomic(&studies.join("patience.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    Ok(write_file_atomic(&studies.join("patience.md"), md.as_bytes())?)
+    write_file_atomic(&studies.join("patience.md"), md.as_bytes())
 }
 
 #[cfg(test)]

@@ -9,9 +9,10 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train, write_file_atomic};
+use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
+use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
 /// Options of `cargo xtask study epochs`.

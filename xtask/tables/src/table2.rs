@@ -7,10 +7,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use et_train::{Space, write_file_atomic};
+use et_train::Space;
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, RunArgs, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
+use crate::files::write_file_atomic;
 use crate::paper::{self, SCENES};
 use crate::provenance::provenance;
 
@@ -206,7 +207,7 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
     }
     let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
     write_file_atomic(&path.with_extension("json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    Ok(write_file_atomic(&path.with_extension("md"), md.as_bytes())?)
+    write_file_atomic(&path.with_extension("md"), md.as_bytes())
 }
 
 /// One scene × space line of a backbone's section.
