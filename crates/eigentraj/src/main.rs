@@ -1,5 +1,5 @@
-//! `eigentraj`: score any model's predictions with the EigenTrajectory metrics, inspect the
-//! datasets, and draw the paper's descriptor figures.
+//! `eigentraj`: train, test and run EigenTrajectory models, score anyone's predictions, inspect the
+//! datasets, and draw the paper's figures.
 
 mod evaluate;
 mod export;
@@ -12,7 +12,11 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "eigentraj", version, about = "EigenTrajectory on the CPU: metrics, data, figures")]
+#[command(
+    name = "eigentraj",
+    version,
+    about = "EigenTrajectory on the CPU: train, test, predict, metrics, data, figures"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -24,7 +28,7 @@ enum Command {
     Evaluate(evaluate::Args),
     /// Train a model from a JSON config (resumable).
     Train(train::TrainArgs),
-    /// Test metrics of a checkpoint (same JSON as `evaluate`).
+    /// Test metrics of a checkpoint, and its predictions (JSON, CSV or NPZ; as `evaluate`).
     Test(train::TestArgs),
     /// Futures for a scene of your own.
     Predict(train::PredictArgs),
@@ -33,7 +37,7 @@ enum Command {
         #[command(subcommand)]
         command: DataCommand,
     },
-    /// Draw the paper's descriptor figures (PNG and SVG).
+    /// Draw the paper's figures (Fig. 3–5) and a run's training curves (PNG and SVG).
     Plot {
         #[command(subcommand)]
         figure: plot::Figure,

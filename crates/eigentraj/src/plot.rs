@@ -1,303 +1,466 @@
-//! `eigentraj plot`: the paper's Fig. 3 (the first ET descriptors) and Fig. 4 (trajectories rebuilt
-//! with growing rank k), as PNG and SVG.
+//! `eigentraj plot`: the paper's figures as PNG and SVG — Fig. 3 (the first ET descriptors),
+//! Fig. 4 (trajectories rebuilt with growing rank k), Fig. 5 (a checkpoint's predictions for
+//! chosen test scenes) and the training curves of a run.
+//!
+//! Every figure is a title, a grid of panels and a legend strip below them that names every
+//! series, so that no legend covers data. Spatial panels have equal metres per pixel on both axes;
+//! time and epoch axes have integer ticks.
 
+mod descriptors;
+mod history;
+mod predictions;
+
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
-use et_data::{Dataset, SequenceConfig, Split};
-use et_descriptor::{EtSpace, NormMode, denormalize, fit_params, normalize, with_y_mirror};
-use ndarray::{Array3, ArrayView2, s};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// The figures.
 #[derive(clap::Subcommand)]
 pub enum Figure {
-    /// Fig. 3: the first six future descriptors of the moving group, as 2-D paths and as x, y over time.
-    Eigenvectors(Args),
+    /// Fig. 3: the first six future descriptors of the moving group, as 2-D paths and as x and y
+    /// over the future time steps.
+    Eigenvectors(descriptors::Args),
     /// Fig. 4: four test trajectories (straight, turning, decelerating, complex) rebuilt with k = 1, 2, 4, 6.
-    RankK(Args),
+    RankK(descriptors::Args),
+    /// Fig. 5: a checkpoint's predictions for chosen test scenes — observed paths, ground truth,
+    /// all S samples and the best of S per pedestrian.
+    Predictions(predictions::Args),
+    /// The training curves of a run: training loss and validation metric per epoch, best epoch marked.
+    History(history::Args),
 }
-
-/// Options shared by the figures.
-#[derive(clap::Args)]
-pub struct Args {
-    /// The dataset whose train + val split fits the descriptor.
-    #[arg(long, default_value = "zara1")]
-    dataset: Dataset,
-    /// Output folder; the figure is written as `<name>-<dataset>.png` and `.svg`.
-    #[arg(long, default_value = "results/figures")]
-    out: PathBuf,
-    #[command(flatten)]
-    data: crate::DataDir,
-}
-
-const K: usize = 6;
-const COLORS: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-];
 
 /// Draws a figure into both formats.
 pub fn run(figure: &Figure) -> Result<()> {
     plotters::style::register_font("sans-serif", FontStyle::Normal, include_bytes!("../assets/DejaVuSans.ttf"))
         .map_err(|_| anyhow!("the bundled font could not be loaded"))?;
-    let (args, name, size) = match figure {
-        Figure::Eigenvectors(a) => (a, "eigenvectors", (1500, 560)),
-        Figure::RankK(a) => (a, "rank-k", (1400, 420)),
-    };
-    let root = args.data.path();
-    let (obs, fut) = train_val(&root, args.dataset)?;
-    let space = EtSpace::fit(obs.view(), fut.view(), K, args.dataset.static_dist())?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let stem = args.out.join(format!("{name}-{}", args.dataset));
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
     match figure {
-        Figure::Eigenvectors(_) => {
-            let u = space.moving.pred.vectors().to_owned();
-            draw_both(&png, &svg, size, &Content::Eigenvectors { u: u.view(), dataset: args.dataset })?;
-        }
-        Figure::RankK(_) => {
-            let test = args.dataset.load(&root, Split::Test, &SequenceConfig::default())?;
-            let (obs, fut) = test.stacked();
-            let picks = pick_examples(&obs, &fut);
-            let panels = picks
-                .iter()
-                .map(|&(label, p)| rebuild(&space, &obs, &fut, p).map(|r| (label, p, r)))
-                .collect::<Result<Vec<_>>>()?;
-            let content = Content::RankK { obs: &obs, fut: &fut, panels: &panels, unit: args.dataset.unit() };
-            draw_both(&png, &svg, size, &content)?;
-        }
+        Figure::Eigenvectors(args) => descriptors::run_eigenvectors(args),
+        Figure::RankK(args) => descriptors::run_rank_k(args),
+        Figure::Predictions(args) => predictions::run(args),
+        Figure::History(args) => history::run(args),
     }
-    println!("wrote {} and {}", png.display(), svg.display());
-    Ok(())
-}
-
-/// Train + val doubled by the y-mirror: the descriptor's fitting set.
-fn train_val(root: &Path, dataset: Dataset) -> Result<(Array3<f64>, Array3<f64>)> {
-    let (obs, fut) = dataset.load_stacked(root, &[Split::Train, Split::Val], &SequenceConfig::default())?;
-    Ok(with_y_mirror(obs.view(), fut.view()))
 }
 
 type Drawing<DB> = DrawingArea<DB, Shift>;
 
-/// What a figure shows, drawable on any backend.
-enum Content<'a> {
-    Eigenvectors { u: ArrayView2<'a, f64>, dataset: Dataset },
-    RankK { obs: &'a Array3<f64>, fut: &'a Array3<f64>, panels: &'a [Panel], unit: &'static str },
+/// Something drawable on any backend.
+trait Draw {
+    /// Draws onto a white-filled area.
+    fn draw<DB: DrawingBackend>(&self, area: &Drawing<DB>) -> Result<()>;
 }
 
-impl Content<'_> {
-    fn draw<DB: DrawingBackend>(&self, area: &Drawing<DB>) -> Result<()> {
-        area.fill(&WHITE).map_err(plot_error)?;
-        match self {
-            Content::Eigenvectors { u, dataset } => draw_eigenvectors(area, *u, *dataset)?,
-            Content::RankK { obs, fut, panels, unit } => draw_rank_k(area, obs, fut, panels, unit)?,
-        }
-        area.present().map_err(plot_error)
+/// Writes `<out>/<name>.png` and `.svg` of `size` pixels, creating `out`; returns both paths.
+fn write_both(out: &Path, name: &str, size: (u32, u32), content: &impl Draw) -> Result<(PathBuf, PathBuf)> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let png = out.join(format!("{name}.png"));
+    let svg = out.join(format!("{name}.svg"));
+    for (path, result) in [
+        (&png, draw_on(&BitMapBackend::new(&png, size).into_drawing_area(), content)),
+        (&svg, draw_on(&SVGBackend::new(&svg, size).into_drawing_area(), content)),
+    ] {
+        result.with_context(|| format!("writing {}", path.display()))?;
     }
+    println!("wrote {} and {}", png.display(), svg.display());
+    Ok((png, svg))
 }
 
-fn draw_both(png: &Path, svg: &Path, size: (u32, u32), content: &Content<'_>) -> Result<()> {
-    content.draw(&BitMapBackend::new(png, size).into_drawing_area())?;
-    content.draw(&SVGBackend::new(svg, size).into_drawing_area())
+fn draw_on<DB: DrawingBackend>(area: &Drawing<DB>, content: &impl Draw) -> Result<()> {
+    area.fill(&WHITE).map_err(plot_error)?;
+    content.draw(area)?;
+    area.present().map_err(plot_error)
 }
 
 fn plot_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("drawing failed: {e:?}")
 }
 
-fn bounds(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let lo = values.clone().fold(f64::INFINITY, f64::min);
-    let hi = values.fold(f64::NEG_INFINITY, f64::max);
-    let pad = ((hi - lo) * 0.08).max(1e-3);
-    (lo - pad, hi + pad)
-}
+/// Font of the figure title.
+const TITLE_FONT: (&str, u32) = ("sans-serif", 24);
+/// Font of panel captions.
+const CAPTION_FONT: (&str, u32) = ("sans-serif", 18);
+/// Font of tick labels.
+const TICK_FONT: (&str, u32) = ("sans-serif", 14);
+/// Font of axis titles.
+const AXIS_FONT: (&str, u32) = ("sans-serif", 16);
+/// Font of legend entries.
+const LEGEND_FONT: (&str, u32) = ("sans-serif", 16);
 
-/// Square bounds around 2-D points, so paths keep their shape.
-fn square_bounds(points: &[(f64, f64)]) -> ((f64, f64), (f64, f64)) {
-    let (x0, x1) = bounds(points.iter().map(|p| p.0));
-    let (y0, y1) = bounds(points.iter().map(|p| p.1));
-    let half = (x1 - x0).max(y1 - y0) / 2.0;
-    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    ((cx - half, cx + half), (cy - half, cy + half))
-}
+/// The tab10 palette.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
 
-fn draw_eigenvectors<DB: DrawingBackend>(area: &Drawing<DB>, u: ArrayView2<f64>, dataset: Dataset) -> Result<()> {
-    let area = area
-        .titled(
-            &format!("ET descriptors u1..u{K} of the future (moving group, {dataset} train + val)"),
-            ("sans-serif", 22),
-        )
-        .map_err(plot_error)?;
-    let rows = area.split_evenly((2, K));
-    let steps = u.nrows() / 2;
-    for i in 0..K {
-        let path: Vec<(f64, f64)> = (0..steps).map(|t| (u[[2 * t, i]], u[[2 * t + 1, i]])).collect();
-        let ((x0, x1), (y0, y1)) = square_bounds(&path);
-        let mut chart = ChartBuilder::on(&rows[i])
-            .caption(format!("u{} in 2-D", i + 1), ("sans-serif", 16))
-            .margin(6)
-            .x_label_area_size(22)
-            .y_label_area_size(36)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(plot_error)?;
-        chart.configure_mesh().x_labels(4).y_labels(4).draw().map_err(plot_error)?;
-        chart.draw_series(LineSeries::new(path.clone(), COLORS[i].stroke_width(2))).map_err(plot_error)?;
-        chart.draw_series(path.iter().map(|&p| Circle::new(p, 3, COLORS[i].filled()))).map_err(plot_error)?;
+/// Observed paths in figures where colour does not name a pedestrian.
+const OBSERVED_GREY: RGBColor = RGBColor(150, 150, 150);
 
-        let (lo, hi) = bounds(u.column(i).iter().copied());
-        let mut chart = ChartBuilder::on(&rows[K + i])
-            .caption(format!("u{}: x (solid), y (dashed) over t", i + 1), ("sans-serif", 14))
-            .margin(6)
-            .x_label_area_size(22)
-            .y_label_area_size(36)
-            .build_cartesian_2d(1.0..steps as f64, lo..hi)
-            .map_err(plot_error)?;
-        chart.configure_mesh().x_labels(6).y_labels(4).draw().map_err(plot_error)?;
-        let series = |d: usize| (0..steps).map(move |t| ((t + 1) as f64, u[[2 * t + d, i]]));
-        chart.draw_series(LineSeries::new(series(0), COLORS[i].stroke_width(2))).map_err(plot_error)?;
-        chart
-            .draw_series(DashedLineSeries::new(series(1).collect::<Vec<_>>(), 6, 4, COLORS[i].stroke_width(2)))
-            .map_err(plot_error)?;
-    }
-    Ok(())
-}
-
-/// Ranks shown in Fig. 4.
-const RANKS: [usize; 4] = [1, 2, 4, 6];
-
-/// One pedestrian's future rebuilt with each of [`RANKS`], in world coordinates.
-fn rebuild(space: &EtSpace, obs: &Array3<f64>, fut: &Array3<f64>, p: usize) -> Result<Vec<Array3<f64>>> {
-    let (o, f) = (obs.slice(s![p..p + 1, .., ..]), fut.slice(s![p..p + 1, .., ..]));
-    let descriptor = space.group_of(space.moving_mask(o)[0]);
-    let params = fit_params(o, descriptor.mode)?;
-    let normalised = normalize(f, &params)?;
-    RANKS
-        .iter()
-        .map(|&k| {
-            let approx = descriptor.pred.truncated(k)?.approximate(normalised.view())?;
-            Ok(denormalize(approx.view(), &params)?)
-        })
-        .collect()
-}
-
-/// Shape of a future in its heading frame.
-struct Shape {
-    mean_speed: f64,
-    /// |heading at the end − heading at the start| (rad).
-    turn: f64,
-    /// Summed absolute heading changes between steps (rad).
-    wiggle: f64,
-    /// Speed over the last three steps / over the first three.
-    speed_ratio: f64,
-}
-
-fn features(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<Shape> {
-    let params = fit_params(obs.view(), NormMode::STATIC).expect("obs has 8 steps");
-    let f = normalize(fut.view(), &params).expect("matching shapes");
-    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
-    (0..f.shape()[0])
-        .map(|p| {
-            let mut pts = vec![(0.0, 0.0)];
-            pts.extend((0..f.shape()[1]).map(|t| (f[[p, t, 0]], f[[p, t, 1]])));
-            let d: Vec<(f64, f64)> = pts.windows(2).map(|w| (w[1].0 - w[0].0, w[1].1 - w[0].1)).collect();
-            let speed: Vec<f64> = d.iter().map(|v| v.0.hypot(v.1)).collect();
-            let heading: Vec<f64> = d.iter().map(|v| v.1.atan2(v.0)).collect();
-            let mean_speed = speed.iter().sum::<f64>() / speed.len() as f64;
-            let turn = wrap(heading[heading.len() - 1] - heading[0]).abs();
-            let wiggle: f64 = heading.windows(2).map(|w| wrap(w[1] - w[0]).abs()).sum();
-            let first = speed[..3].iter().sum::<f64>();
-            let ratio = if first > 0.0 { speed[speed.len() - 3..].iter().sum::<f64>() / first } else { 1.0 };
-            Shape { mean_speed, turn, wiggle, speed_ratio: ratio }
-        })
-        .collect()
-}
-
-/// Deterministic picks of the four kinds of trajectory, among pedestrians walking at least half
-/// the median speed.
-fn pick_examples(obs: &Array3<f64>, fut: &Array3<f64>) -> Vec<(&'static str, usize)> {
-    let feats = features(obs, fut);
-    let mut speeds: Vec<f64> = feats.iter().map(|f| f.mean_speed).collect();
-    speeds.sort_by(f64::total_cmp);
-    let median = speeds[speeds.len() / 2];
-    let walking: Vec<usize> = (0..feats.len()).filter(|&p| feats[p].mean_speed >= 0.5 * median).collect();
-    let best = |score: &dyn Fn(&Shape) -> f64| {
-        walking.iter().copied().min_by(|&a, &b| score(&feats[a]).total_cmp(&score(&feats[b]))).unwrap_or(0)
-    };
-    let inf = f64::INFINITY;
-    vec![
-        ("straight", best(&|f| f.wiggle + (1.0 - f.speed_ratio).abs())),
-        (
-            "turning",
-            best(&|f| if f.wiggle <= 1.5 * f.turn && (0.7..1.4).contains(&f.speed_ratio) { -f.turn } else { inf }),
-        ),
-        ("decelerating", best(&|f| if f.wiggle <= 0.5 { f.speed_ratio } else { inf })),
-        ("complex", best(&|f| f.turn - f.wiggle)),
-    ]
-}
-
-type Panel = (&'static str, usize, Vec<Array3<f64>>);
-
-fn draw_rank_k<DB: DrawingBackend>(
+/// Splits a figure into its title, its panel area and a legend strip `legend_height` pixels high
+/// at the bottom; returns the panel area and the strip.
+fn frame<DB: DrawingBackend>(
     area: &Drawing<DB>,
-    obs: &Array3<f64>,
-    fut: &Array3<f64>,
-    panels: &[Panel],
-    unit: &str,
-) -> Result<()> {
-    let area = area
-        .titled(
-            "Test trajectories rebuilt from k ET coefficients (grey: observed, black: true future)",
-            ("sans-serif", 20),
-        )
+    title: &str,
+    legend_height: u32,
+) -> Result<(Drawing<DB>, Drawing<DB>)> {
+    let area = area.margin(6, 4, 4, 4);
+    // The title font shrinks until the title fits the width (narrow one-panel figures).
+    let width = area.dim_in_pixel().0.saturating_sub(16);
+    let mut size = TITLE_FONT.1;
+    while size > 12
+        && area.estimate_text_size(title, &(TITLE_FONT.0, size).into_font().into()).map_err(plot_error)?.0 > width
+    {
+        size -= 1;
+    }
+    let body = area.titled(title, (TITLE_FONT.0, size)).map_err(plot_error)?;
+    let (_, h) = body.dim_in_pixel();
+    Ok(body.split_vertically(h.saturating_sub(legend_height)))
+}
+
+/// How a legend entry shows its series.
+#[derive(Clone, Copy)]
+enum Swatch {
+    /// A line; `dashed` draws it in dashes, `dots` adds a marker at each end and in the middle.
+    Line { color: RGBAColor, width: u32, dashed: bool, dots: bool },
+    /// A filled marker.
+    Marker { color: RGBAColor, size: u32 },
+    /// A hollow ring.
+    Ring { color: RGBAColor, size: u32 },
+    /// No symbol: the label is a note.
+    Note,
+}
+
+impl Swatch {
+    fn line(color: impl Color, width: u32) -> Self {
+        Swatch::Line { color: color.to_rgba(), width, dashed: false, dots: false }
+    }
+    fn dashed(color: impl Color, width: u32) -> Self {
+        Swatch::Line { color: color.to_rgba(), width, dashed: true, dots: false }
+    }
+    fn dotted_line(color: impl Color, width: u32) -> Self {
+        Swatch::Line { color: color.to_rgba(), width, dashed: false, dots: true }
+    }
+}
+
+/// One legend entry.
+struct Entry {
+    swatch: Swatch,
+    label: String,
+}
+
+fn entry(swatch: Swatch, label: impl Into<String>) -> Entry {
+    Entry { swatch, label: label.into() }
+}
+
+const SWATCH_WIDTH: i32 = 40;
+
+/// Draws `entries` centred in rows across `area`, wrapping where a row is full, in a light frame.
+fn draw_legend<DB: DrawingBackend>(area: &Drawing<DB>, entries: &[Entry]) -> Result<()> {
+    let (w, h) = area.dim_in_pixel();
+    let style = TextStyle::from(LEGEND_FONT.into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+    let (gap, spacing, row_height) = (10, 30, 28);
+    let widths = entries
+        .iter()
+        .map(|e| {
+            let text = area.estimate_text_size(&e.label, &style).map_err(plot_error)?.0 as i32;
+            Ok(match e.swatch {
+                Swatch::Note => text,
+                _ => SWATCH_WIDTH + gap + text,
+            })
+        })
+        .collect::<Result<Vec<i32>>>()?;
+    let usable = w as i32 - 40;
+    let mut rows: Vec<Vec<usize>> = vec![vec![]];
+    let mut used = 0;
+    for (i, &width) in widths.iter().enumerate() {
+        let row_full = rows.last().is_some_and(|r| !r.is_empty()) && used + spacing + width > usable;
+        if row_full {
+            rows.push(vec![]);
+            used = 0;
+        }
+        used += if used > 0 { spacing } else { 0 } + width;
+        match rows.last_mut() {
+            Some(row) => row.push(i),
+            None => rows.push(vec![i]),
+        }
+    }
+    let row_width = |row: &[usize]| row.iter().map(|&i| widths[i]).sum::<i32>() + spacing * (row.len() as i32 - 1);
+    let frame_w = rows.iter().map(|r| row_width(r)).max().unwrap_or(0) + 2 * spacing / 2;
+    let frame_h = row_height * rows.len() as i32 + 8;
+    let top = (h as i32 - frame_h) / 2;
+    let left = (w as i32 - frame_w) / 2;
+    area.draw(&Rectangle::new([(left, top), (left + frame_w, top + frame_h)], BLACK.mix(0.4).stroke_width(1)))
         .map_err(plot_error)?;
-    for (cell, (label, p, recons)) in area.split_evenly((1, panels.len())).iter().zip(panels) {
-        let path = |a: &Array3<f64>, q: usize| -> Vec<(f64, f64)> {
-            a.outer_iter().nth(q).map(|t| t.outer_iter().map(|pt| (pt[0], pt[1])).collect()).unwrap_or_default()
-        };
-        let observed = path(obs, *p);
-        let truth = path(fut, *p);
-        let mut all: Vec<(f64, f64)> = observed.iter().chain(&truth).copied().collect();
-        for r in recons {
-            all.extend(path(r, 0));
+    for (r, row) in rows.iter().enumerate() {
+        let mut x = (w as i32 - row_width(row)) / 2;
+        let y = top + 4 + row_height * r as i32 + row_height / 2;
+        for &i in row {
+            let e = &entries[i];
+            if !matches!(e.swatch, Swatch::Note) {
+                draw_swatch(area, e.swatch, x, y)?;
+                x += SWATCH_WIDTH + gap;
+            }
+            area.draw_text(&e.label, &style, (x, y)).map_err(plot_error)?;
+            x += widths[i] - if matches!(e.swatch, Swatch::Note) { 0 } else { SWATCH_WIDTH + gap } + spacing;
         }
-        let ((x0, x1), (y0, y1)) = square_bounds(&all);
-        let mut chart = ChartBuilder::on(cell)
-            .caption(format!("{label} (pedestrian {p})"), ("sans-serif", 16))
-            .margin(8)
-            .x_label_area_size(26)
-            .y_label_area_size(40)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(plot_error)?;
-        chart.configure_mesh().x_desc(unit).y_desc(unit).x_labels(4).y_labels(4).draw().map_err(plot_error)?;
-        chart
-            .draw_series(LineSeries::new(observed.clone(), RGBColor(150, 150, 150).stroke_width(3)))
-            .map_err(plot_error)?;
-        let mut joined = vec![observed[observed.len() - 1]];
-        joined.extend(&truth);
-        chart.draw_series(LineSeries::new(joined, BLACK.stroke_width(3))).map_err(plot_error)?;
-        for (i, (r, k)) in recons.iter().zip(RANKS).enumerate() {
-            let color = COLORS[i];
-            chart
-                .draw_series(LineSeries::new(path(r, 0), color.stroke_width(2)))
-                .map_err(plot_error)?
-                .label(format!("k = {k}"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(plot_error)?;
     }
     Ok(())
+}
+
+fn draw_swatch<DB: DrawingBackend>(area: &Drawing<DB>, swatch: Swatch, x: i32, y: i32) -> Result<()> {
+    match swatch {
+        Swatch::Line { color, width, dashed, dots } => {
+            let style = color.stroke_width(width);
+            if dashed {
+                for k in 0..3 {
+                    let x0 = x + k * 15;
+                    area.draw(&PathElement::new(vec![(x0, y), (x0 + 10, y)], style)).map_err(plot_error)?;
+                }
+            } else {
+                area.draw(&PathElement::new(vec![(x, y), (x + SWATCH_WIDTH, y)], style)).map_err(plot_error)?;
+            }
+            if dots {
+                for px in [x + 4, x + SWATCH_WIDTH / 2, x + SWATCH_WIDTH - 4] {
+                    area.draw(&Circle::new((px, y), width + 1, color.filled())).map_err(plot_error)?;
+                }
+            }
+        }
+        Swatch::Marker { color, size } => {
+            area.draw(&Circle::new((x + SWATCH_WIDTH / 2, y), size, color.filled())).map_err(plot_error)?;
+        }
+        Swatch::Ring { color, size } => {
+            area.draw(&Circle::new((x + SWATCH_WIDTH / 2, y), size, color.stroke_width(2))).map_err(plot_error)?;
+        }
+        Swatch::Note => {}
+    }
+    Ok(())
+}
+
+/// `lo..hi` of the finite values, padded by 8 % (at least `1e-3`); `0..1` without any.
+fn bounds(values: impl Iterator<Item = f64>) -> Range<f64> {
+    let (lo, hi) =
+        values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if lo > hi {
+        return 0.0..1.0;
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    lo - pad..hi + pad
+}
+
+/// Margins and label areas of the panels, in pixels.
+#[derive(Clone, Copy)]
+struct Layout {
+    margin: u32,
+    margin_right: u32,
+    x_label_area: u32,
+    y_label_area: u32,
+}
+
+const SPATIAL: Layout = Layout { margin: 8, margin_right: 20, x_label_area: 50, y_label_area: 64 };
+
+impl Layout {
+    /// The plotting area's size in a panel of `(w, h)` pixels.
+    fn plot_size(&self, (w, h): (u32, u32)) -> (u32, u32) {
+        (
+            w.saturating_sub(self.margin + self.margin_right + self.y_label_area).max(1),
+            h.saturating_sub(2 * self.margin + self.x_label_area).max(1),
+        )
+    }
+
+    fn builder<'a, 'b, DB: DrawingBackend>(&self, area: &'a Drawing<DB>) -> ChartBuilder<'a, 'b, DB> {
+        let mut builder = ChartBuilder::on(area);
+        builder
+            .margin(self.margin)
+            .margin_right(self.margin_right)
+            .x_label_area_size(self.x_label_area)
+            .y_label_area_size(self.y_label_area);
+        builder
+    }
+}
+
+/// Ranges around `points`, padded, with the same units per pixel on both axes of a plotting area
+/// of `(w, h)` pixels, so that paths keep their shape.
+fn equal_aspect(points: &[(f64, f64)], (w, h): (u32, u32)) -> (Range<f64>, Range<f64>) {
+    let x = bounds(points.iter().map(|p| p.0));
+    let y = bounds(points.iter().map(|p| p.1));
+    let per_pixel = ((x.end - x.start) / f64::from(w)).max((y.end - y.start) / f64::from(h));
+    let centred = |r: Range<f64>, pixels: u32| {
+        let (c, half) = ((r.start + r.end) / 2.0, per_pixel * f64::from(pixels) / 2.0);
+        c - half..c + half
+    };
+    (centred(x, w), centred(y, h))
+}
+
+/// A spatial chart on `area` (a panel below its caption) showing `points` at equal aspect.
+fn spatial_chart<'a, DB: DrawingBackend>(
+    area: &'a Drawing<DB>,
+    points: &[(f64, f64)],
+    x_desc: &str,
+    y_desc: &str,
+) -> Result<ChartContext<'a, DB, Cartesian2d<Ticked, Ticked>>> {
+    let (x, y) = equal_aspect(points, SPATIAL.plot_size(area.dim_in_pixel()));
+    let (x, xd) = Ticked::nice(x, 5);
+    let (y, yd) = Ticked::nice(y, 6);
+    let mut chart = SPATIAL.builder(area).build_cartesian_2d(x, y).map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(&|v| fixed(*v, xd))
+        .y_label_formatter(&|v| fixed(*v, yd))
+        .label_style(TICK_FONT)
+        .axis_desc_style(AXIS_FONT)
+        .draw()
+        .map_err(plot_error)?;
+    Ok(chart)
+}
+
+/// Round ticks for `range`: at most `max` multiples of 1, 2 or 5 times a power of ten, and the
+/// decimals they need.
+fn nice_ticks(range: &Range<f64>, max: usize) -> (Vec<f64>, usize) {
+    let span = range.end - range.start;
+    if !(span > 0.0 && span.is_finite()) {
+        return (vec![range.start], 0);
+    }
+    let magnitude = 10f64.powf((span / max.max(1) as f64).log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * magnitude)
+        .find(|step| span / step <= max.max(1) as f64)
+        .unwrap_or(10.0 * magnitude);
+    let first = (range.start / step).ceil() as i64;
+    let last = (range.end / step + 1e-9).floor() as i64;
+    let decimals = (-(step.log10() + 1e-9).floor()).max(0.0) as usize;
+    let unit = 10f64.powi(decimals as i32);
+    let ticks = (first..=last).map(|k| (k as f64 * step * unit).round() / unit).collect();
+    (ticks, decimals)
+}
+
+/// `v` with `decimals` decimals, without a minus sign on zero.
+fn fixed(v: f64, decimals: usize) -> String {
+    let s = format!("{v:.decimals$}");
+    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        s.trim_start_matches('-').to_string()
+    } else {
+        s
+    }
+}
+
+/// A step between integer ticks that puts at most about `target` ticks on `0..=span`: 1, 2 or 5
+/// times a power of ten.
+fn integer_step(span: usize, target: usize) -> usize {
+    let mut step = 1;
+    loop {
+        for m in [1, 2, 5] {
+            if span / (step * m) < target.max(1) {
+                return step * m;
+            }
+        }
+        step *= 10;
+    }
+}
+
+/// Integer ticks `first, first + step, …` up to `last`, as `f64` key points.
+fn integer_ticks(first: usize, last: usize, target: usize) -> Vec<f64> {
+    let step = integer_step(last.saturating_sub(first), target);
+    (first..=last).step_by(step).map(|v| v as f64).collect()
+}
+
+/// A linear `f64` axis whose ticks are given points (integer time steps and epochs on a padded
+/// range, round values elsewhere), with grid lines at the ticks only.
+struct Ticked {
+    range: Range<f64>,
+    ticks: Vec<f64>,
+}
+
+impl Ticked {
+    fn new(range: Range<f64>, ticks: Vec<f64>) -> Self {
+        Self { range, ticks }
+    }
+
+    /// A linear axis over `range` with [`nice_ticks`], and their decimals.
+    fn nice(range: Range<f64>, max: usize) -> (Self, usize) {
+        let (ticks, decimals) = nice_ticks(&range, max);
+        (Self::new(range, ticks), decimals)
+    }
+}
+
+impl Ranged for Ticked {
+    type FormatOption = plotters::coord::ranged1d::DefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, value: &f64, (lo, hi): (i32, i32)) -> i32 {
+        let span = self.range.end - self.range.start;
+        let fraction = if span > 0.0 { (value - self.range.start) / span } else { 0.5 };
+        lo + (f64::from(hi - lo) * fraction).round() as i32
+    }
+
+    fn key_points<Hint: plotters::coord::ranged1d::KeyPointHint>(&self, hint: Hint) -> Vec<f64> {
+        // No minor grid lines: only the ticks.
+        if hint.weight().allow_light_points() { Vec::new() } else { self.ticks.clone() }
+    }
+
+    fn range(&self) -> Range<f64> {
+        self.range.clone()
+    }
+}
+
+/// Formats an integer tick.
+fn integer_label(v: &f64) -> String {
+    format!("{v:.0}")
+}
+
+/// A panel's `(x, y)` path from a `(T, 2)` view.
+fn path_of(a: ndarray::ArrayView2<f64>) -> Vec<(f64, f64)> {
+    a.outer_iter().map(|p| (p[0], p[1])).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn integer_steps_are_round_and_give_few_ticks() {
+        assert_eq!(integer_step(11, 12), 1);
+        assert_eq!(integer_step(255, 9), 50);
+        assert_eq!(integer_step(16, 9), 2);
+        assert_eq!(integer_step(0, 9), 1);
+        assert_eq!(integer_ticks(1, 12, 12), (1..=12).map(f64::from).collect::<Vec<_>>());
+        assert_eq!(integer_ticks(0, 255, 9), vec![0.0, 50.0, 100.0, 150.0, 200.0, 250.0]);
+    }
+
+    #[test]
+    fn equal_aspect_gives_both_axes_the_same_scale() {
+        let (x, y) = equal_aspect(&[(0.0, 0.0), (10.0, 1.0)], (400, 200));
+        let (sx, sy) = ((x.end - x.start) / 400.0, (y.end - y.start) / 200.0);
+        assert!((sx - sy).abs() < 1e-12 && x.start < 0.0 && x.end > 10.0, "{x:?} {y:?}");
+        assert!(y.start < 0.0 && y.end > 1.0);
+    }
+
+    #[test]
+    fn nice_ticks_are_round_and_labelled_with_the_decimals_they_need() {
+        assert_eq!(nice_ticks(&(-0.3..12.4), 6), (vec![0.0, 5.0, 10.0], 0));
+        assert_eq!(nice_ticks(&(0.05..0.47), 5), (vec![0.1, 0.2, 0.3, 0.4], 1));
+        assert_eq!(nice_ticks(&(0.362..0.397), 6).1, 2);
+        assert_eq!(fixed(-1e-17, 1), "0.0");
+        assert_eq!(fixed(-0.25, 2), "-0.25");
+        assert_eq!(fixed(10.0, 0), "10");
+    }
+
+    #[test]
+    fn bounds_ignore_non_finite_values() {
+        let r = bounds([1.0, f64::NAN, 2.0, f64::INFINITY].into_iter());
+        assert!(r.start < 1.0 && r.end > 2.0 && r.end < 3.0, "{r:?}");
+        assert_eq!(bounds(std::iter::empty()), 0.0..1.0);
+    }
 }
