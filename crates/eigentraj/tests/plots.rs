@@ -198,6 +198,24 @@ fn history_shows_both_curves_the_best_epoch_and_integer_epochs() {
 }
 
 #[test]
+fn history_draws_the_loss_terms_when_the_record_has_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // The committed record predates term logging: give every epoch terms that sum to its loss.
+    let text = std::fs::read_to_string(Path::new(&et_run()).join("latest/state.json")).expect("record");
+    let mut record: serde_json::Value = serde_json::from_str(&text).expect("json");
+    for epoch in record["history"].as_array_mut().expect("history") {
+        let loss = epoch["train_loss"].as_f64().expect("loss");
+        epoch["train_terms"] = serde_json::json!({"coeff": 0.2 * loss, "ade": 0.3 * loss, "fde": 0.5 * loss});
+    }
+    let state = dir.path().join("state.json");
+    std::fs::write(&state, record.to_string()).expect("write");
+    let o = eigentraj(&["plot", "history", "--run", utf8(&state), "--out", utf8(dir.path()), "--name", "h"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = texts(&svg(&dir.path().join("h.svg")));
+    assert_has(&t, &["training loss terms per epoch", "term ade", "term coeff", "term fde"]);
+}
+
+#[test]
 fn history_of_a_euclidean_run_names_its_nll() {
     let dir = tempfile::tempdir().expect("tempdir");
     let run = workspace("results/cells/stgcnn-euclidean-zara1-s0/run");

@@ -60,6 +60,17 @@ fn train_reports_every_phase_and_names_its_metric() {
         assert!(stderr(o).contains(line), "no {line:?} in: {}", stderr(o));
     }
     assert!(stderr(o).contains("val min-FDE") && stderr(o).contains(" m  best"), "{}", stderr(o));
+    // The loss terms by name, in the log and in the history.
+    assert!(
+        stderr(o).contains("(ade ") && stderr(o).contains(" + coeff ") && stderr(o).contains(" + fde "),
+        "{}",
+        stderr(o)
+    );
+    let record = read_json(&path("run/latest/state.json"));
+    let terms = &record["history"][0]["train_terms"];
+    let sum: f64 = ["coeff", "ade", "fde"].iter().filter_map(|t| terms[*t].as_f64()).sum();
+    let total = record["history"][0]["train_loss"].as_f64().expect("loss");
+    assert!((sum - total).abs() < 1e-5 * total, "terms {terms} do not add up to {total}");
     assert!(String::from_utf8_lossy(&o.stdout).contains("best validation min-FDE (m)"));
 }
 

@@ -30,6 +30,7 @@ pub use optim::{AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};
 pub use state_cache::{CacheOutcome, StateCache};
 pub use trainer::{
-    EuclideanScene, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device, euclidean_accumulate,
-    load_split, load_trained, prepare_collated, prepare_scenes, train, train_collated_epoch, train_epoch,
+    EuclideanScene, ObsNoise, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device,
+    euclidean_accumulate, load_split, load_trained, prepare_collated, prepare_scenes, select_pedestrians, train,
+    train_collated_epoch, train_epoch,
 };

@@ -5,6 +5,7 @@
 //! it reads as a [`RunRecord`] with `version = 1`, and is written back as the current version on
 //! the next epoch. Keys this version does not know are kept, not lost (`extra`).
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -29,6 +30,10 @@ pub struct EpochRecord {
     pub lr: f64,
     /// Mean training loss per forward (display only, as in the reference).
     pub train_loss: f64,
+    /// Its terms by name, means per forward (ET: `coeff`, `ade`, `fde`; Euclidean: `nll`); empty
+    /// in records written before they were logged.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub train_terms: BTreeMap<String, f64>,
     /// Optimizer steps taken.
     #[serde(default)]
     pub steps: Option<usize>,

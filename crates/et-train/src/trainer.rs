@@ -1,6 +1,7 @@
 //! The trainers of the reference (§4.2) for ET-space models, sequenced and collated, and the
 //! Euclidean baseline's; resumable checkpoints; the test pass.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -10,6 +11,9 @@ use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
 use et_stgcnn::EuclideanStgcnn;
 use indicatif::{ProgressBar, ProgressStyle};
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_xoshiro::Xoshiro256PlusPlus;
 use serde_json::Value;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -191,10 +195,40 @@ trait Learner {
 
 /// What a training epoch reports.
 struct EpochLoss {
-    /// Mean loss per forward (scene or batch); for display only, as in the reference.
-    mean: f64,
+    /// Mean loss per forward (scene or batch) in total and term by term; for display only, as in
+    /// the reference.
+    means: LossMeans,
     /// Optimizer steps taken.
     steps: usize,
+}
+
+/// Mean training loss of an epoch per forward: the total and each named term.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LossMeans {
+    /// The loss that was optimised.
+    pub total: f64,
+    /// Its terms by name (ET: `coeff`, `ade`, `fde`; Euclidean STGCNN: `nll`).
+    pub terms: BTreeMap<String, f64>,
+}
+
+impl LossMeans {
+    /// Sums of the ET terms of each forward, as means over `forwards`.
+    fn of_et(sums: [f64; 4], forwards: usize) -> Self {
+        let n = forwards.max(1) as f64;
+        let terms = ["coeff", "ade", "fde"].iter().zip(&sums[1..]).map(|(name, sum)| (name.to_string(), sum / n));
+        LossMeans { total: sums[0] / n, terms: terms.collect() }
+    }
+}
+
+/// Adds an ET loss's total and terms to `sums` (total, coeff, ade, fde); false when the total is
+/// NaN (the reference's guard: the forward then adds nothing).
+fn add_et_loss(sums: &mut [f64; 4], loss: &et_loss::EtLoss) -> bool {
+    let values = [&loss.total, &loss.coeff, &loss.ade, &loss.fde].map(|t| t.double_value(&[]));
+    if values[0].is_nan() {
+        return false;
+    }
+    sums.iter_mut().zip(values).for_each(|(sum, v)| *sum += v);
+    true
 }
 
 struct EtLearner {
@@ -212,7 +246,7 @@ impl Learner for EtLearner {
         let scenes = &self.train;
         match self.config.batching() {
             Batching::Sequenced => Ok(EpochLoss {
-                mean: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr)?,
+                means: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr)?,
                 steps: scenes.len().div_ceil(self.config.batch_size),
             }),
             Batching::Collated => {
@@ -228,8 +262,8 @@ impl Learner for EtLearner {
                 }
                 let batches = prepare_collated(&self.model, scenes, &groups);
                 let clip = self.config.clip_grad;
-                let mean = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr)?;
-                Ok(EpochLoss { mean, steps: batches.len() })
+                let means = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr)?;
+                Ok(EpochLoss { means, steps: batches.len() })
             }
         }
     }
@@ -438,7 +472,8 @@ fn run_epochs(
         }
         let started = Instant::now();
         let lr = config.lr_at(epoch);
-        let EpochLoss { mean: loss, steps } = learner.train_epoch(epoch, lr)?;
+        let EpochLoss { means, steps } = learner.train_epoch(epoch, lr)?;
+        let loss = means.total;
         let seconds = started.elapsed().as_secs_f64();
         train_seconds += seconds;
         let val_started = Instant::now();
@@ -458,6 +493,7 @@ fn run_epochs(
             epoch,
             lr,
             train_loss: loss,
+            train_terms: means.terms.clone(),
             steps: Some(steps),
             val,
             train_seconds: seconds,
@@ -482,8 +518,10 @@ fn run_epochs(
         let snapshot = Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state };
         checkpoint::save(&dir.join("latest"), &snapshot)?;
         let metric = if config.space == Space::Et { "val min-FDE" } else { "val NLL" };
+        let terms: Vec<String> = means.terms.iter().map(|(name, value)| format!("{name} {value:.4}")).collect();
         let line = format!(
-            "loss {loss:.4}  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
+            "loss {loss:.4} ({})  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
+            terms.join(" + "),
             if config.space == Space::Et { " m" } else { "" },
             record.best_epoch.unwrap_or(epoch),
         );
@@ -610,7 +648,7 @@ impl Learner for EuclideanLearner {
             }
             optimizer.step(lr);
         });
-        Ok(EpochLoss { mean, steps })
+        Ok(EpochLoss { means: LossMeans { total: mean, terms: BTreeMap::from([("nll".to_string(), mean)]) }, steps })
     }
 
     fn validate(&self) -> Result<f64> {
@@ -637,23 +675,21 @@ impl Learner for EuclideanLearner {
 
 /// One epoch of the sequenced regime: one scene per forward, in fixed order; the scene losses of
 /// each group of `batch_size` scenes (and of the final, shorter group) are summed, divided by
-/// `batch_size`, and give one clipped AdamW step. Returns the mean scene loss.
+/// `batch_size`, and give one clipped AdamW step. Returns the mean scene loss and terms.
 pub fn train_epoch(
     model: &EigenTrajectory,
     optimizer: &mut dyn Optimizer,
     batches: &[PreparedBatch],
     config: &TrainConfig,
     lr: f64,
-) -> Result<f64> {
-    let mut total = 0.0;
+) -> Result<LossMeans> {
+    let mut sums = [0.0; 4];
     let mut group: Option<Tensor> = None;
     optimizer.zero_grad();
     for (i, batch) in batches.iter().enumerate() {
         let loss = model.training_loss(batch, true)?;
         // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
-        let value = loss.total.double_value(&[]);
-        if !value.is_nan() {
-            total += value;
+        if add_et_loss(&mut sums, &loss) {
             group = Some(match group.take() {
                 Some(sum) => sum + loss.total,
                 None => loss.total,
@@ -671,27 +707,25 @@ pub fn train_epoch(
             optimizer.zero_grad();
         }
     }
-    Ok(total / batches.len().max(1) as f64)
+    Ok(LossMeans::of_et(sums, batches.len()))
 }
 
 /// One epoch of the collated regime: one forward and one clipped AdamW step per batch of whole
 /// scenes, on the batch's mean pedestrian loss. A NaN batch loss adds no gradient (the
 /// reference's guard replaces it by 0), and the step is still taken, as in [`train_epoch`].
-/// Returns the mean batch loss.
+/// Returns the mean batch loss and terms.
 pub fn train_collated_epoch(
     model: &EigenTrajectory,
     optimizer: &mut dyn Optimizer,
     batches: &[PreparedBatch],
     clip_grad: Option<f64>,
     lr: f64,
-) -> Result<f64> {
-    let mut total = 0.0;
+) -> Result<LossMeans> {
+    let mut sums = [0.0; 4];
     for batch in batches {
         optimizer.zero_grad();
         let loss = model.training_loss(batch, true)?;
-        let value = loss.total.double_value(&[]);
-        if !value.is_nan() {
-            total += value;
+        if add_et_loss(&mut sums, &loss) {
             loss.total.backward();
         }
         if let Some(max_norm) = clip_grad {
@@ -699,7 +733,7 @@ pub fn train_collated_epoch(
         }
         optimizer.step(lr);
     }
-    Ok(total / batches.len().max(1) as f64)
+    Ok(LossMeans::of_et(sums, batches.len()))
 }
 
 /// A bar when `show` and stderr is a terminal; hidden otherwise (the epoch loop then prints lines).
@@ -740,12 +774,87 @@ pub struct ScenePrediction {
     /// # Shapes
     /// `(S, N, T_pred, 2)`
     pub pred: ndarray::Array4<f64>,
+    /// The loader's non-linear flag per pedestrian (the reference's quadratic-fit rule on the
+    /// future: Table 5's "NL" pedestrians).
+    pub nonlinear: Vec<bool>,
+    /// What the model was given instead of `obs` when test-time noise was added
+    /// ([`ObsNoise`]); `None` when it saw `obs` itself.
+    ///
+    /// # Shapes
+    /// `(N, T_obs, 2)`
+    pub noisy_obs: Option<ndarray::Array3<f64>>,
 }
 
 impl ScenePrediction {
     /// Its test metrics per pedestrian (collisions within the reference's 0.2 m).
     pub fn metrics(&self) -> Result<PedMetrics> {
         Ok(PedMetrics::of_scene(self.pred.view(), self.fut.view(), COLLISION_DISTANCE)?)
+    }
+
+    /// The metrics of its non-linear pedestrians only (Table 5's NL), as the reference
+    /// accumulates them: every metric is computed on the whole scene (collisions with every other
+    /// pedestrian count, the joint metrics pick their sample over the whole scene), then only the
+    /// flagged pedestrians are kept.
+    pub fn nonlinear_metrics(&self) -> Result<PedMetrics> {
+        Ok(select_pedestrians(self.metrics()?, &self.nonlinear))
+    }
+}
+
+/// The pedestrians of `metrics` where `keep` is true, in order.
+///
+/// # Panics
+/// If `keep` has not one entry per pedestrian.
+pub fn select_pedestrians(metrics: PedMetrics, keep: &[bool]) -> PedMetrics {
+    assert_eq!(metrics.len(), keep.len(), "one flag per pedestrian");
+    let pick = |values: Vec<f64>| values.into_iter().zip(keep).filter(|(_, k)| **k).map(|(v, _)| v).collect();
+    PedMetrics {
+        ade: pick(metrics.ade),
+        fde: pick(metrics.fde),
+        tcc: pick(metrics.tcc),
+        col: pick(metrics.col),
+        jade: pick(metrics.jade),
+        jfde: pick(metrics.jfde),
+        ade_of_best_fde: pick(metrics.ade_of_best_fde),
+    }
+}
+
+/// Test-time observation noise (the paper's Table 6): i.i.d. zero-mean Gaussian noise of standard
+/// deviation `sigma` added to every observed absolute coordinate (x and y of all `obs_len` steps)
+/// before the forward pass. The ground truth is left as it is and nothing is retrained.
+///
+/// The noise has a generator of its own (xoshiro256++ seeded with `seed`), independent of
+/// libtorch's generator that the Euclidean baseline samples its futures from: one stream per
+/// test pass, drawn scene by scene in test order and, within a scene, pedestrian by pedestrian,
+/// step by step, x before y. The draws are standard normals scaled by `sigma`, so passes with the
+/// same seed and different `sigma` move each coordinate in the same direction (and `sigma` = 0
+/// leaves the observation exactly as it is).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObsNoise {
+    /// Standard deviation, in the data's unit (metres on ETH/UCY).
+    pub sigma: f64,
+    /// Seed of the noise generator.
+    pub seed: u64,
+}
+
+impl ObsNoise {
+    /// The generator of one test pass.
+    fn generator(&self) -> Xoshiro256PlusPlus {
+        Xoshiro256PlusPlus::seed_from_u64(self.seed)
+    }
+
+    /// `obs` with the next draws of `rng` added.
+    fn perturb(&self, obs: &ndarray::Array3<f64>, rng: &mut Xoshiro256PlusPlus) -> ndarray::Array3<f64> {
+        let mut noisy = obs.clone();
+        let (n, t, d) = obs.dim();
+        for p in 0..n {
+            for s in 0..t {
+                for c in 0..d {
+                    let z: f64 = rng.sample(StandardNormal);
+                    noisy[[p, s, c]] += self.sigma * z;
+                }
+            }
+        }
+        noisy
     }
 }
 
@@ -815,18 +924,47 @@ impl Trained {
     /// The predictions behind [`Trained::test_with_sampling_seed`], scene by scene, with the
     /// recording, frame ids and pedestrian ids each comes from.
     pub fn test_predictions(&self, limit: Option<usize>, seed: u64) -> Result<Vec<ScenePrediction>> {
-        let test = load_split(&self.config, Split::Test, limit)?;
-        seeded(seed as i64, || {
+        self.predictions_on(&self.test_split(limit)?, seed, None)
+    }
+
+    /// The test split of the model's dataset, `limit` keeping its first scenes (load it once to
+    /// test it several times with [`Trained::predictions_on`]).
+    pub fn test_split(&self, limit: Option<usize>) -> Result<SplitData> {
+        load_split(&self.config, Split::Test, limit)
+    }
+
+    /// [`Trained::test_predictions`] on a loaded split, under a test-time condition: with
+    /// `noise`, each scene's observation is perturbed ([`ObsNoise`]) before the forward pass and
+    /// the perturbed one is kept as [`ScenePrediction::noisy_obs`]; `obs` and `fut` stay the
+    /// recorded ones. `sampling_seed` seeds libtorch's generator once for the whole pass, as
+    /// [`Trained::test_with_sampling_seed`] does (the Euclidean baseline's draws; the ET model
+    /// ignores it); the noise comes from its own generator, so a pass with the cell's sampling
+    /// seed and `sigma` = 0 is the clean test exactly.
+    pub fn predictions_on(
+        &self,
+        test: &SplitData,
+        sampling_seed: u64,
+        noise: Option<ObsNoise>,
+    ) -> Result<Vec<ScenePrediction>> {
+        let mut rng = noise.map(|n| n.generator());
+        seeded(sampling_seed as i64, || {
             test.scenes
-                .into_iter()
+                .iter()
                 .map(|scene| {
+                    let noisy_obs = match (&noise, rng.as_mut()) {
+                        (Some(noise), Some(rng)) => Some(noise.perturb(&scene.obs, rng)),
+                        _ => None,
+                    };
+                    let input = noisy_obs.as_ref().unwrap_or(&scene.obs);
                     Ok(ScenePrediction {
-                        pred: self.predict(scene.obs.view())?,
+                        pred: self.predict(input.view())?,
                         file: test.files[scene.source].clone(),
-                        frames: scene.frames,
-                        ped_ids: scene.ped_ids,
-                        obs: scene.obs,
-                        fut: scene.fut,
+                        frames: scene.frames.clone(),
+                        ped_ids: scene.ped_ids.clone(),
+                        obs: scene.obs.clone(),
+                        fut: scene.fut.clone(),
+                        nonlinear: scene.nonlinear.clone(),
+                        noisy_obs,
                     })
                 })
                 .collect()

@@ -118,7 +118,11 @@ fn a_batch_is_whole_scenes_centred_together_and_gets_one_step() {
     let adamw = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
     let mut optimizer = Counting { inner: adamw, steps: 0, zeroed: 0 };
     let before: f64 = vars.variables().values().map(|v| v.abs().sum(tch::Kind::Double).double_value(&[])).sum();
-    let mean = train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3).expect("epoch");
+    let means = train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3).expect("epoch");
+    let mean = means.total;
+    // The logged terms are the total's: coefficient + ADE + FDE.
+    let terms: f64 = ["coeff", "ade", "fde"].iter().map(|t| means.terms[*t]).sum();
+    assert!((terms - mean).abs() < 1e-5 * mean, "{terms} vs {mean}");
     let after: f64 = vars.variables().values().map(|v| v.abs().sum(tch::Kind::Double).double_value(&[])).sum();
     assert_eq!(optimizer.steps, batches.len());
     assert_eq!(optimizer.zeroed, batches.len(), "gradients are cleared before every batch");

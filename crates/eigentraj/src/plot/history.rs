@@ -1,5 +1,6 @@
 //! The training curves of a run, from its run record (`state.json`).
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -83,6 +84,8 @@ struct Names {
     val_legend: String,
     /// The metric's unit after a value, with a leading space, or empty.
     val_unit: String,
+    /// The loss terms' axis title.
+    terms_axis: String,
 }
 
 fn names(record: &RunRecord) -> Names {
@@ -115,7 +118,8 @@ fn names(record: &RunRecord) -> Names {
         ),
         other => (format!("validation {other}"), format!("validation {other}"), String::new()),
     };
-    Names { train_axis, train_legend, val_axis, val_legend, val_unit }
+    let terms_axis = format!("loss term (coefficients normalised, ADE/FDE in {unit})");
+    Names { train_axis, train_legend, val_axis, val_legend, val_unit, terms_axis }
 }
 
 const TRAIN_COLOR: RGBColor = PALETTE[0];
@@ -158,18 +162,22 @@ impl History<'_> {
         cell: &Drawing<DB>,
         caption: &str,
         y_desc: &str,
-        color: RGBColor,
-        value: fn(&EpochRecord) -> f64,
+        series: &[(RGBColor, &dyn Fn(&EpochRecord) -> f64)],
         mark_best_value: bool,
     ) -> Result<()> {
         let h = &self.record.history;
         let (first, last) = (h.first().map_or(0, |e| e.epoch), h.last().map_or(0, |e| e.epoch));
         let pad = ((last - first) as f64 * 0.02).max(0.5);
         let x = Ticked::new(first as f64 - pad..last as f64 + pad, integer_ticks(first, last, 9));
-        let points: Vec<(f64, f64)> =
-            h.iter().map(|e| (e.epoch as f64, value(e))).filter(|p| p.1.is_finite()).collect();
+        let curves: Vec<(RGBColor, Vec<(f64, f64)>)> = series
+            .iter()
+            .map(|(color, value)| {
+                (*color, h.iter().map(|e| (e.epoch as f64, value(e))).filter(|p| p.1.is_finite()).collect())
+            })
+            .collect();
         let best = self.best();
-        let y = bounds(points.iter().map(|p| p.1).chain(best.filter(|_| mark_best_value).map(|b| b.1)));
+        let values = curves.iter().flat_map(|c| c.1.iter().map(|p| p.1));
+        let y = bounds(values.chain(best.filter(|_| mark_best_value).map(|b| b.1)));
         let cell = cell.titled(caption, CAPTION_FONT).map_err(plot_error)?;
         let (y_axis, yd) = Ticked::nice(y.clone(), 7);
         let mut chart = CURVES.builder(&cell).build_cartesian_2d(x, y_axis).map_err(plot_error)?;
@@ -194,9 +202,11 @@ impl History<'_> {
                 .draw_series(DashedLineSeries::new(vertical(e), 8, 5, BEST_COLOR.stroke_width(2)))
                 .map_err(plot_error)?;
         }
-        chart.draw_series(LineSeries::new(points.clone(), color.stroke_width(2))).map_err(plot_error)?;
-        if points.len() <= 60 {
-            chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(plot_error)?;
+        for (color, points) in &curves {
+            chart.draw_series(LineSeries::new(points.clone(), color.stroke_width(2))).map_err(plot_error)?;
+            if points.len() <= 60 {
+                chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(plot_error)?;
+            }
         }
         if let Some((e, v)) = best.filter(|_| mark_best_value) {
             chart
@@ -220,20 +230,34 @@ impl Draw for History<'_> {
         };
         let title = format!("Training curves of {model}: {} epochs", r.epochs_done);
         let (body, legend) = frame(area, &title, 90)?;
-        let cells = body.split_evenly((1, 2));
-        self.panel(&cells[0], "training loss per epoch", &names.train_axis, TRAIN_COLOR, |e| e.train_loss, false)?;
-        self.panel(
-            &cells[1],
-            "validation metric per epoch (selects the checkpoint)",
-            &names.val_axis,
-            VAL_COLOR,
-            |e| e.val,
-            true,
-        )?;
+        // The loss terms get a panel of their own when the record has more than one.
+        let terms: Vec<&String> =
+            r.history.iter().flat_map(|e| e.train_terms.keys()).collect::<BTreeSet<_>>().into_iter().collect();
+        let with_terms = terms.len() > 1;
+        let cells = body.split_evenly((1, if with_terms { 3 } else { 2 }));
+        let total = |e: &EpochRecord| e.train_loss;
+        self.panel(&cells[0], "training loss per epoch", &names.train_axis, &[(TRAIN_COLOR, &total)], false)?;
+        let val = |e: &EpochRecord| e.val;
+        let val_cell = &cells[if with_terms { 2 } else { 1 }];
+        let val_caption = "validation metric per epoch (selects the checkpoint)";
+        self.panel(val_cell, val_caption, &names.val_axis, &[(VAL_COLOR, &val)], true)?;
         let mut entries = vec![
             entry(Swatch::line(TRAIN_COLOR, 2), names.train_legend),
             entry(Swatch::line(VAL_COLOR, 2), names.val_legend),
         ];
+        if with_terms {
+            let getters: Vec<_> = terms
+                .iter()
+                .map(|name| move |e: &EpochRecord| e.train_terms.get(*name).copied().unwrap_or(f64::NAN))
+                .collect();
+            let colors = PALETTE.iter().skip(4).cycle();
+            let series: Vec<(RGBColor, &dyn Fn(&EpochRecord) -> f64)> =
+                colors.zip(&getters).map(|(c, g)| (*c, g as &dyn Fn(&EpochRecord) -> f64)).collect();
+            self.panel(&cells[1], "training loss terms per epoch", &names.terms_axis, &series, false)?;
+            for ((color, _), name) in series.iter().zip(&terms) {
+                entries.push(entry(Swatch::line(*color, 2), format!("term {name}")));
+            }
+        }
         if let Some((e, v)) = self.best() {
             entries.push(entry(Swatch::dashed(BEST_COLOR, 2), format!("best epoch {e}")));
             entries.push(entry(
@@ -267,6 +291,7 @@ mod tests {
                 epoch,
                 lr,
                 train_loss: 1.0,
+                train_terms: Default::default(),
                 steps: None,
                 val: 1.0 / (epoch + 1) as f64,
                 train_seconds: 0.0,
