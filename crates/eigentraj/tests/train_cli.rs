@@ -231,6 +231,20 @@ fn help_shows_the_input_and_output_schemas() {
 }
 
 #[test]
+fn an_unwritable_run_folder_is_refused_before_any_training() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("config.json");
+    std::fs::write(&config, r#"{"dataset": "zara1", "num_epochs": 1}"#).expect("write");
+    // A run folder below a plain file can never be created.
+    std::fs::write(dir.path().join("file"), "").expect("write");
+    let run = dir.path().join("file/run");
+    let o = eigentraj(&["train", "--config", config.to_str().expect("utf8"), "--dir", run.to_str().expect("utf8")]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("file/run"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("loaded "), "the data was loaded before the folder was checked: {}", stderr(&o));
+}
+
+#[test]
 fn unknown_config_keys_are_errors() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("config.json");
