@@ -1,5 +1,7 @@
 //! SGCN (Shi et al., CVPR 2021) for EigenTrajectory: the ET-space bridge of the reference (§3.3),
 //! [`EtSgcn`], an [`et_backbone::Backbone`] registered as `"sgcn"`.
+//! [`EuclideanSgcn`] is the original model in coordinate space (bivariate-Gaussian head over
+//! displacements; euclidean-baselines.md §2), built from the same blocks.
 //!
 //! The rows of `X = [C_obs ; o]` play SGCN's time steps (T = k + 2) and each value is a
 //! one-dimensional node feature. Dense spatial and temporal self-attention give weighted graphs,
@@ -43,10 +45,12 @@
 //! # Ok::<(), et_backbone::Error>(())
 //! ```
 
+mod euclidean;
 mod network;
 
 use std::collections::BTreeMap;
 
+pub use euclidean::{EuclideanGraph, EuclideanSgcn};
 pub use network::zero_softmax;
 
 use et_backbone::{Backbone, EtInput};
@@ -157,8 +161,8 @@ impl EtSgcn {
         }
         let seq_len = k + 2;
         Self {
-            adjacency: SparseWeightedAdjacency::new(path / "sparse_weighted_adjacency_matrices", seq_len, config),
-            gcn: SparseGcn::new(path / "stsgcn", config),
+            adjacency: SparseWeightedAdjacency::new(path / "sparse_weighted_adjacency_matrices", seq_len, 1, 1, config),
+            gcn: SparseGcn::new(path / "stsgcn", 1, config),
             head: Head::new(path, config, seq_len, k, samples),
             k,
         }
@@ -170,8 +174,14 @@ impl EtSgcn {
     /// `x`: `(k + 2, N)` → `(k, N, S)`.
     fn scene_forward(&self, x: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
         let graph = SceneGraph::of(x);
-        let (spatial, temporal) =
-            self.adjacency.forward(&graph.v.squeeze_dim(0), &graph.identity_spatial, &graph.identity_temporal, trace);
+        let nodes = graph.v.squeeze_dim(0);
+        let (spatial, temporal) = self.adjacency.forward(
+            &nodes,
+            &nodes.permute([1, 0, 2]),
+            &graph.identity_spatial,
+            &graph.identity_temporal,
+            trace,
+        );
         let (st, ts) = self.gcn.forward(&graph.v, &spatial, &temporal, train, trace);
         self.head.forward(&st, &ts, train, trace).permute([1, 0, 2])
     }

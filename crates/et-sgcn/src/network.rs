@@ -1,4 +1,6 @@
-//! The SGCN modules as the ET bridge runs them (reference §3.3), under the official module paths.
+//! The SGCN modules under the official module paths, shared by the ET bridge (reference §3.3,
+//! one scalar feature per node) and the original Euclidean model (euclidean-baselines.md §2,
+//! displacements and a time index per node): only the input widths differ.
 
 use std::collections::BTreeMap;
 
@@ -56,10 +58,10 @@ struct SelfAttention {
 }
 
 impl SelfAttention {
-    fn new(path: nn::Path, name: String, dims: i64, heads: i64) -> Self {
+    fn new(path: nn::Path, name: String, in_dims: i64, dims: i64, heads: i64) -> Self {
         Self {
             name,
-            embedding: layers::linear(&path / "embedding", 1, dims, true),
+            embedding: layers::linear(&path / "embedding", in_dims, dims, true),
             query: layers::linear(&path / "query", dims, dims, true),
             key: layers::linear(&path / "key", dims, dims, true),
             heads,
@@ -69,7 +71,7 @@ impl SelfAttention {
 
     /// Attention weights per head, and the embeddings.
     ///
-    /// `x`: `(B, L, 1)` → `(B, heads, L, L)`, `(B, L, dims)`.
+    /// `x`: `(B, L, in_dims)` → `(B, heads, L, L)`, `(B, L, dims)`.
     fn forward(&self, x: &Tensor, trace: &mut Trace) -> (Tensor, Tensor) {
         let embeddings = self.embedding.forward(x);
         let query = self.query.forward(&embeddings);
@@ -172,7 +174,9 @@ pub(crate) struct SparseWeightedAdjacency {
 }
 
 impl SparseWeightedAdjacency {
-    pub(crate) fn new(path: nn::Path, seq_len: i64, config: &SgcnConfig) -> Self {
+    /// `seq_len` time steps (the fusion's channels); node features of `spatial_in` and
+    /// `temporal_in` widths for the two attentions.
+    pub(crate) fn new(path: nn::Path, seq_len: i64, spatial_in: i64, temporal_in: i64, config: &SgcnConfig) -> Self {
         let SgcnConfig { attention_dims: dims, heads, asymmetric_layers, .. } = *config;
         let name = "sparse_weighted_adjacency_matrices".to_string();
         let masks = &path / "interaction_mask";
@@ -181,12 +185,14 @@ impl SparseWeightedAdjacency {
             spatial_attention: SelfAttention::new(
                 &path / "spatial_attention",
                 format!("{name}.spatial_attention"),
+                spatial_in,
                 dims,
                 heads,
             ),
             temporal_attention: SelfAttention::new(
                 &path / "temporal_attention",
                 format!("{name}.temporal_attention"),
+                temporal_in,
                 dims,
                 heads,
             ),
@@ -198,18 +204,20 @@ impl SparseWeightedAdjacency {
         }
     }
 
-    /// `graph`: `(T, N, 1)`; `identity_spatial`: `(1, N, N)`; `identity_temporal`: `(N, 1, 1)`
-    /// → `(T, heads, N, N)`, `(N, heads, T, T)`.
+    /// `spatial_graph`: `(T, N, spatial_in)`; `temporal_graph`: `(N, T, temporal_in)`;
+    /// `identity_spatial`: `(T or 1, N, N)`; `identity_temporal`: `(N, T, T)` or the ET bridge's
+    /// `(N, 1, 1)` (both broadcast over the heads) → `(T, heads, N, N)`, `(N, heads, T, T)`.
     pub(crate) fn forward(
         &self,
-        graph: &Tensor,
+        spatial_graph: &Tensor,
+        temporal_graph: &Tensor,
         identity_spatial: &Tensor,
         identity_temporal: &Tensor,
         trace: &mut Trace,
     ) -> (Tensor, Tensor) {
         let name = &self.name;
-        let (dense_spatial, spatial_embeddings) = self.spatial_attention.forward(graph, trace);
-        let (dense_temporal, temporal_embeddings) = self.temporal_attention.forward(&graph.permute([1, 0, 2]), trace);
+        let (dense_spatial, spatial_embeddings) = self.spatial_attention.forward(spatial_graph, trace);
+        let (dense_temporal, temporal_embeddings) = self.temporal_attention.forward(temporal_graph, trace);
 
         // Fusion across the T spatial maps: the time steps are the channels.
         let by_head = dense_spatial.permute([1, 0, 2, 3]);
@@ -228,7 +236,8 @@ impl SparseWeightedAdjacency {
         trace.record(|| format!("{name}.interaction_mask.out0"), &spatial_mask);
         trace.record(|| format!("{name}.interaction_mask.out1"), &temporal_mask);
         let spatial_mask = spatial_mask + identity_spatial.unsqueeze(1);
-        // Quirk kept (§8 item 7): the temporal "identity" is all ones, so this adds 1 everywhere.
+        // The ET bridge's quirk (§8 item 7): its temporal "identity" is all ones `(N, 1, 1)`, so
+        // this adds 1 everywhere; the Euclidean model passes `eye(T)` per pedestrian.
         let temporal_mask = temporal_mask + identity_temporal.unsqueeze(1);
 
         let spatial = zero_softmax(&(dense_spatial * spatial_mask));
@@ -283,11 +292,13 @@ pub(crate) struct SparseGcn {
 }
 
 impl SparseGcn {
-    pub(crate) fn new(path: nn::Path, config: &SgcnConfig) -> Self {
+    /// `in_dims` node features (1 in the ET bridge, the 2 displacement components in the
+    /// Euclidean model).
+    pub(crate) fn new(path: nn::Path, in_dims: i64, config: &SgcnConfig) -> Self {
         let SgcnConfig { gcn_dims: dims, dropout, .. } = *config;
         let branch = |field: &str| {
             let layer = |i: i64, c_in| GraphConv::new(&path / field / i, format!("stsgcn.{field}.{i}"), c_in, dims);
-            [layer(0, 1), layer(1, dims)]
+            [layer(0, in_dims), layer(1, dims)]
         };
         Self {
             spatial_temporal: branch("spatial_temporal_sparse_gcn"),
@@ -296,8 +307,8 @@ impl SparseGcn {
         }
     }
 
-    /// `graph`: `(1, T, N, 1)`, `spatial`: `(T, heads, N, N)`, `temporal`: `(N, heads, T, T)`
-    /// → the ST and TS branches, each `(N, heads, T, dims)`.
+    /// `graph`: `(1, T, N, in_dims)`, `spatial`: `(T, heads, N, N)`, `temporal`:
+    /// `(N, heads, T, T)` → the ST and TS branches, each `(N, heads, T, dims)`.
     pub(crate) fn forward(
         &self,
         graph: &Tensor,
@@ -321,7 +332,8 @@ impl SparseGcn {
     }
 }
 
-/// Branch fusion, TCN and output head: `(N, heads, T, dims)` twice → `(N, T_pred, S)`.
+/// Branch fusion, TCN and output head: `(N, heads, T, dims)` twice → `(N, T_pred, out_dims)`
+/// (the S anchors of the ET bridge, the 5 Gaussian parameters of the Euclidean model).
 #[derive(Debug)]
 pub(crate) struct Head {
     fusion: nn::Conv2D,
@@ -331,7 +343,7 @@ pub(crate) struct Head {
 }
 
 impl Head {
-    pub(crate) fn new(path: &nn::Path, config: &SgcnConfig, seq_len: i64, pred_len: i64, samples: i64) -> Self {
+    pub(crate) fn new(path: &nn::Path, config: &SgcnConfig, seq_len: i64, pred_len: i64, out_dims: i64) -> Self {
         let SgcnConfig { heads, gcn_dims: dims, tcn_layers, dropout, .. } = *config;
         let tcns = (0..tcn_layers)
             .map(|i: usize| {
@@ -343,7 +355,7 @@ impl Head {
         Self {
             fusion: layers::conv2d(path / "fusion_", heads, heads, [1, 1], [0, 0], false),
             tcns,
-            output: layers::linear(path / "output", dims, samples, true),
+            output: layers::linear(path / "output", dims, out_dims, true),
             dropout,
         }
     }
