@@ -28,6 +28,10 @@ mod table1;
 mod table2;
 #[cfg(feature = "torch")]
 mod table3;
+#[cfg(feature = "torch")]
+mod table5;
+#[cfg(feature = "torch")]
+mod table6;
 
 #[cfg(feature = "torch")]
 use std::path::PathBuf;
@@ -115,6 +119,14 @@ enum Table {
     /// Table 3: the six ET backbones beside other methods on ETH/UCY (resumable cells).
     #[cfg(feature = "torch")]
     Table3(table3::Args),
+    /// Table 5: all versus non-linear pedestrians, in Euclidean and ET space (tests the finished
+    /// cells; no training).
+    #[cfg(feature = "torch")]
+    Table5(table5::Args),
+    /// Table 6: Gaussian noise on the observation at test time, in Euclidean and ET space (tests
+    /// the finished cells over several noise seeds; no training).
+    #[cfg(feature = "torch")]
+    Table6(table6::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -125,6 +137,10 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
         #[cfg(feature = "torch")]
         Command::Reproduce { table: Table::Table3(args) } => table3::run(&args),
+        #[cfg(feature = "torch")]
+        Command::Reproduce { table: Table::Table5(args) } => table5::run(&args),
+        #[cfg(feature = "torch")]
+        Command::Reproduce { table: Table::Table6(args) } => table6::run(&args),
         #[cfg(feature = "torch")]
         Command::Bench { bench: Bench::Epochs(args) } => bench::run(&args),
         #[cfg(feature = "torch")]

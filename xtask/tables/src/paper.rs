@@ -1,5 +1,5 @@
 //! The paper's numbers that our tables are set beside (transcribed from
-//! `shared/docs/eigentrajectory-paper.tex`, Tables 2 and 3).
+//! `shared/docs/eigentrajectory-paper.tex`, Tables 2, 3, 5 and 6).
 
 /// The ETH/UCY scenes, in the paper's column order.
 pub const SCENES: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
@@ -111,4 +111,53 @@ pub const TABLE3_ET: [(&str, Table3Row); 6] = [
     ("sgcn", t3("ET-SGCN", [(0.36, 0.57), (0.13, 0.21), (0.24, 0.43), (0.20, 0.35), (0.15, 0.26), (0.22, 0.36)])),
     ("pecnet", t3("ET-PECNet", [(0.36, 0.57), (0.13, 0.21), (0.24, 0.43), (0.19, 0.35), (0.14, 0.25), (0.22, 0.36)])),
     ("lbebm", t3("ET-LB-EBM", [(0.36, 0.53), (0.12, 0.19), (0.24, 0.43), (0.19, 0.33), (0.14, 0.24), (0.21, 0.34)])),
+];
+
+/// One row of the paper's Tables 5 and 6 (SGCN): `(ADE, FDE)` for eth, hotel, univ, zara1,
+/// zara2, avg, as printed.
+pub struct AblationRow {
+    /// `euclidean` or `et`.
+    pub space: &'static str,
+    /// Table 5: `All`, `NL` or `Diff`; Table 6: `-` (no noise), the σ as printed, or `Diff`.
+    pub label: &'static str,
+    /// The values.
+    pub values: [(f64, f64); 6],
+}
+
+const fn ab(space: &'static str, label: &'static str, values: [(f64, f64); 6]) -> AblationRow {
+    AblationRow { space, label, values }
+}
+
+/// The paper's Table 5 (SGCN): all pedestrians, the non-linear ones, and the printed Diff
+/// (All − NL).
+pub const TABLE5: [AblationRow; 6] = [
+    ab("euclidean", "All", [(0.57, 1.00), (0.31, 0.53), (0.37, 0.67), (0.29, 0.51), (0.23, 0.42), (0.35, 0.63)]),
+    ab("euclidean", "NL", [(0.65, 1.16), (0.46, 0.82), (0.49, 0.92), (0.39, 0.78), (0.50, 1.03), (0.50, 0.94)]),
+    ab(
+        "euclidean",
+        "Diff",
+        [(-0.08, -0.17), (-0.15, -0.29), (-0.12, -0.25), (-0.11, -0.28), (-0.27, -0.61), (-0.15, -0.32)],
+    ),
+    ab("et", "All", [(0.36, 0.57), (0.13, 0.21), (0.24, 0.43), (0.20, 0.35), (0.15, 0.26), (0.22, 0.36)]),
+    ab("et", "NL", [(0.41, 0.65), (0.19, 0.31), (0.32, 0.55), (0.25, 0.43), (0.32, 0.53), (0.30, 0.49)]),
+    ab("et", "Diff", [(-0.05, -0.08), (-0.06, -0.10), (-0.08, -0.12), (-0.05, -0.08), (-0.17, -0.27), (-0.08, -0.13)]),
+];
+
+/// The paper's Table 6 (SGCN): no noise (`-`), Gaussian noise of σ = 0.02, 0.05, 0.10 m on the
+/// observation, and the printed Diff (no noise − σ 0.10).
+pub const TABLE6: [AblationRow; 10] = [
+    ab("euclidean", "-", [(0.57, 1.00), (0.31, 0.53), (0.37, 0.67), (0.29, 0.51), (0.23, 0.42), (0.35, 0.63)]),
+    ab("euclidean", "0.02", [(0.58, 1.01), (0.35, 0.59), (0.39, 0.69), (0.30, 0.54), (0.27, 0.48), (0.38, 0.66)]),
+    ab("euclidean", "0.05", [(0.63, 1.09), (0.42, 0.69), (0.45, 0.79), (0.37, 0.65), (0.35, 0.61), (0.44, 0.77)]),
+    ab("euclidean", "0.10", [(0.75, 1.28), (0.60, 1.00), (0.61, 1.05), (0.56, 0.98), (0.53, 0.89), (0.61, 1.04)]),
+    ab(
+        "euclidean",
+        "Diff",
+        [(-0.18, -0.29), (-0.29, -0.46), (-0.24, -0.38), (-0.27, -0.47), (-0.31, -0.47), (-0.26, -0.42)],
+    ),
+    ab("et", "-", [(0.36, 0.57), (0.13, 0.21), (0.24, 0.43), (0.20, 0.35), (0.15, 0.26), (0.22, 0.36)]),
+    ab("et", "0.02", [(0.37, 0.58), (0.14, 0.22), (0.25, 0.44), (0.21, 0.37), (0.17, 0.28), (0.23, 0.38)]),
+    ab("et", "0.05", [(0.41, 0.62), (0.17, 0.25), (0.29, 0.48), (0.26, 0.42), (0.20, 0.32), (0.26, 0.41)]),
+    ab("et", "0.10", [(0.47, 0.68), (0.25, 0.33), (0.36, 0.55), (0.36, 0.53), (0.27, 0.39), (0.34, 0.50)]),
+    ab("et", "Diff", [(-0.11, -0.11), (-0.11, -0.12), (-0.11, -0.12), (-0.16, -0.18), (-0.12, -0.13), (-0.12, -0.13)]),
 ];
