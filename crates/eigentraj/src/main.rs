@@ -3,6 +3,8 @@
 
 mod evaluate;
 mod export;
+#[cfg(test)]
+mod fuzz_tests;
 mod plot;
 mod stats;
 mod train;

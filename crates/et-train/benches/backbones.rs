@@ -1,5 +1,5 @@
 //! Milliseconds per training scene (forward, backward and the amortised optimizer step) and per
-//! inference scene of every registered ET backbone and of the Euclidean Social-STGCNN, on eth's
+//! inference scene of every registered ET backbone and of the Euclidean Social-STGCNN and SGCN, on eth's
 //! first 256 training scenes; "train" is the sequenced regime, "train, collated" the collated one
 //! (batches of ≥ 128 pedestrians, regrouped and collated every epoch, as the trainer does).
 //!
@@ -12,8 +12,8 @@ use et_anchors::AnchorParams;
 use et_data::{Scene, Split, collated_batches};
 use et_model::EtState;
 use et_train::{
-    AdamW, EuclideanScene, Optimizer, Sgd, TrainConfig, build_model, euclidean_accumulate, load_split,
-    prepare_collated, prepare_scenes, train_collated_epoch, train_epoch,
+    AdamW, EuclideanScene, TrainConfig, build_euclidean, build_model, euclidean_accumulate, euclidean_recipe,
+    load_split, prepare_collated, prepare_scenes, sample_paths, train_collated_epoch, train_epoch,
 };
 use tch::nn::VarStore;
 
@@ -29,7 +29,9 @@ fn backbones(c: &mut Criterion) {
         let config = TrainConfig { baseline: entry.name.into(), ..TrainConfig::default() };
         et_backbone_group(c, &config, state.clone(), &train.scenes);
     }
-    euclidean_stgcnn(c, &train.scenes);
+    for name in ["stgcnn", "sgcn"] {
+        euclidean_group(c, name, &train.scenes);
+    }
 }
 
 fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, scenes: &[Scene]) {
@@ -79,22 +81,29 @@ fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, sc
     group.finish();
 }
 
-fn euclidean_stgcnn(c: &mut Criterion, scenes: &[Scene]) {
+fn euclidean_group(c: &mut Criterion, name: &str, scenes: &[Scene]) {
+    let recipe = euclidean_recipe(name).expect("a Euclidean model");
+    let config = recipe.config("eth");
     let vars = VarStore::new(tch::Device::Cpu);
-    let net = et_stgcnn::EuclideanStgcnn::new(&vars.root(), 8, 12);
-    let scenes: Vec<EuclideanScene> = scenes.iter().map(|s| EuclideanScene::new(s, tch::Device::Cpu)).collect();
+    let model = build_euclidean(&config, &vars).expect("builds");
+    let scenes: Vec<EuclideanScene> =
+        scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu)).collect();
     let refs: Vec<&EuclideanScene> = scenes.iter().collect();
-    let mut sgd = Sgd::new(vars.variables().into_iter().collect());
-    let mut group = c.benchmark_group("euclidean-stgcnn per scene");
+    let mut optimizer = recipe.optimizer(&vars, &config);
+    let mut group = c.benchmark_group(format!("euclidean-{name} per scene"));
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| {
         b.iter(|| {
-            euclidean_accumulate(&net, 128, &refs, true, |loss| {
-                sgd.zero_grad();
+            euclidean_accumulate(model.as_ref(), config.batch_size, &refs, true, |loss| {
+                optimizer.zero_grad();
                 loss.backward();
-                sgd.step(0.01);
+                if let Some(max_norm) = config.clip_grad {
+                    optimizer.clip_grad_norm(max_norm);
+                }
+                optimizer.step(config.lr);
             })
+            .expect("epoch")
         })
     });
     group.bench_function("inference (network and 20 samples)", |b| {
@@ -103,9 +112,9 @@ fn euclidean_stgcnn(c: &mut Criterion, scenes: &[Scene]) {
                 scenes
                     .iter()
                     .map(|s| {
-                        let params = net.forward(s.rel_obs(), s.adjacency(), false);
+                        let params = model.forward(s, false).expect("forward");
                         let last = tch::Tensor::zeros([params.size()[1], 2], (tch::Kind::Float, tch::Device::Cpu));
-                        et_stgcnn::EuclideanStgcnn::sample_paths(&params, &last, 20).size()[0]
+                        sample_paths(&params, &last, 20).size()[0]
                     })
                     .sum::<i64>()
             })

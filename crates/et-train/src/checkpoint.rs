@@ -2,6 +2,7 @@
 //! `state.json`), written under a temporary name and renamed into place, so a reader — or a run
 //! killed at any moment — only ever sees a complete snapshot.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use et_anchors::{Anchors, SpaceAnchors};
@@ -23,7 +24,7 @@ fn matrix_from(v: &Value, path: &Path, what: &str) -> Result<Array2<f64>> {
     let rows = v.as_array().ok_or_else(bad)?;
     let data: Vec<Vec<f64>> = rows
         .iter()
-        .map(|r| r.as_array().map(|c| c.iter().filter_map(Value::as_f64).collect()))
+        .map(|r| r.as_array().and_then(|c| c.iter().map(Value::as_f64).collect::<Option<Vec<f64>>>()))
         .collect::<Option<_>>()
         .ok_or_else(bad)?;
     let cols = data.first().map_or(0, Vec::len);
@@ -188,10 +189,23 @@ pub fn existing(dir: &Path) -> Option<PathBuf> {
 }
 
 /// Checks the binary files of a snapshot against the checksums its `state.json` carries (written
-/// by [`save`]; snapshots from before checksums have none and are not checked).
+/// by [`save`]; snapshots from before checksums have none and are not checked). Checksums that are
+/// there but not an object of hex strings naming the file are an error, not a reason to skip the
+/// check (a `"checksums": 0` let corrupt weights load).
 fn verify(dir: &Path, name: &str) -> Result<()> {
     let state = read_state(dir)?;
-    let Some(expected) = state["checksums"][name].as_str() else { return Ok(()) };
+    let malformed = |found: &Value| Error::Checkpoint {
+        path: dir.join("state.json"),
+        message: format!("checksums: expected an object with the hex checksum of {name}, found {found}"),
+    };
+    let expected = match &state["checksums"] {
+        Value::Null => return Ok(()),
+        Value::Object(map) => match map.get(name) {
+            Some(Value::String(expected)) => expected.clone(),
+            _ => return Err(malformed(&state["checksums"])),
+        },
+        other => return Err(malformed(other)),
+    };
     let path = dir.join(name);
     let actual = file_checksum(&path)?;
     if actual != expected {
@@ -210,10 +224,34 @@ pub fn read_state(dir: &Path) -> Result<Value> {
     serde_json::from_str(&text).map_err(|e| Error::Checkpoint { path, message: format!("not valid JSON: {e}") })
 }
 
-/// Loads the weights of a snapshot into `vars`.
+/// Loads the weights of a snapshot into `vars`: every variable must be stored under its name with
+/// its own shape and kind.
+///
+/// (`VarStore::load` would convert a stored tensor of another kind, which panics for an integer
+/// kind and leaves integer weights otherwise, and would broadcast one of another shape.)
 pub fn load_weights(dir: &Path, vars: &mut VarStore) -> Result<()> {
     verify(dir, "weights.safetensors")?;
-    Ok(vars.load(dir.join("weights.safetensors"))?)
+    let path = dir.join("weights.safetensors");
+    let stored: HashMap<String, Tensor> = Tensor::read_safetensors(&path)?.into_iter().collect();
+    let bad = |message: String| Error::Checkpoint { path: path.clone(), message };
+    let mut variables: Vec<(String, Tensor)> = vars.variables().into_iter().collect();
+    variables.sort_by(|a, b| a.0.cmp(&b.0));
+    tch::no_grad(|| {
+        for (name, mut var) in variables {
+            let source = stored.get(&name).ok_or_else(|| bad(format!("no tensor {name:?} for this model")))?;
+            if source.kind() != var.kind() || source.size() != var.size() {
+                return Err(bad(format!(
+                    "{name} is {:?} {:?}, expected {:?} {:?} for this model",
+                    source.kind(),
+                    source.size(),
+                    var.kind(),
+                    var.size()
+                )));
+            }
+            var.f_copy_(source)?;
+        }
+        Ok(())
+    })
 }
 
 /// Reads a snapshot's optimizer moments.

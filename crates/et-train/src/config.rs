@@ -16,6 +16,113 @@ pub enum Space {
 
 pub use et_registry::Batching;
 
+/// The most parameters (and buffer values) a configured model may hold: 2²⁷ ≈ 134 M, 512 MiB of
+/// float32 (three times that while training with AdamW). The reference models hold at most a few
+/// million.
+const MAX_PARAMETERS: u64 = 1 << 27;
+
+/// The most samples (S) per pedestrian (the paper uses 20).
+const MAX_SAMPLES: usize = 10_000;
+
+/// The most non-local pooling rounds of PECNet (the reference uses 3): each is a pass over all
+/// pairs of pedestrians, so this bounds the time of a forward pass rather than its memory.
+const MAX_POOLS: usize = 1024;
+
+/// Values of a convolution or linear layer with bias: `c_in · c_out · kernel + c_out`.
+fn layer(c_in: f64, c_out: f64, kernel: f64) -> f64 {
+    c_in * c_out * kernel + c_out
+}
+
+/// Values of a ReLU MLP `input → hidden… → output` (`et_backbone::layers::Mlp`).
+fn mlp(input: f64, hidden: &[i64], output: f64) -> f64 {
+    let dims: Vec<f64> = std::iter::once(input).chain(hidden.iter().map(|&h| h as f64)).chain([output]).collect();
+    dims.windows(2).map(|d| layer(d[0], d[1], 1.0)).sum()
+}
+
+/// Values of Social-STGCNN (`et_stgcnn::SocialStgcnn`): one ST-GCN block, the TXP-CNN input layer,
+/// `residual` residual layers and the output layer (3×3 kernels), batch norms and PReLUs.
+fn stgcnn_bound(c_in: f64, c_out: f64, seq_len: f64, pred_len: f64, gcn_channels: f64, residual: f64) -> f64 {
+    let block =
+        layer(c_in, gcn_channels, 1.0) + layer(c_out, c_out, 3.0) + layer(c_in, c_out, 1.0) + 3.0 * (4.0 * c_out + 1.0);
+    let txp = layer(seq_len, pred_len, 9.0) + (residual + 1.0) * layer(pred_len, pred_len, 9.0);
+    block + txp + residual + 4.0
+}
+
+/// Values of the original SGCN (`et_sgcn::EuclideanSgcn`) for `t_obs` → `t_pred` steps: the
+/// two dense attentions (displacements 2 → d spatially, [t, rel] 3 → d temporally, query and key
+/// d → d), the fusion, the interaction masks, the sparse GCN on the 2 displacement features, the
+/// TCN and the Linear(g → 5) head.
+fn sgcn_euclidean_bound(c: &et_sgcn::SgcnConfig, t_obs: f64, t_pred: f64) -> f64 {
+    let (d, h, g) = (c.attention_dims as f64, c.heads as f64, c.gcn_dims as f64);
+    let attention = layer(2.0, d, 1.0) + layer(3.0, d, 1.0) + 4.0 * layer(d, d, 1.0);
+    let masks = 2.0 * c.asymmetric_layers as f64 * (2.0 * layer(h, h, 3.0) + 1.0);
+    let gcn = 2.0 * (layer(2.0, g, 1.0) + layer(g, g, 1.0) + 2.0);
+    let tcns = layer(t_obs, t_pred, 9.0)
+        + (c.tcn_layers as f64 - 1.0).max(0.0) * layer(t_pred, t_pred, 9.0)
+        + c.tcn_layers as f64;
+    attention + layer(t_obs, t_obs, 1.0) + 1.0 + masks + gcn + layer(h, h, 1.0) + tcns + layer(g, 5.0, 1.0)
+}
+
+/// Values of an ET backbone for `k` coefficients (inputs `k + 2` rows) and `s` anchors.
+fn backbone_bound(sizes: &et_registry::BackboneConfig, k: f64, s: f64) -> f64 {
+    use et_registry::BackboneConfig as B;
+    let t = k + 2.0;
+    match sizes {
+        B::Stgcnn(c) => stgcnn_bound(1.0, s, t, k, s * t, (c.n_txpcnn as f64 - 2.0).max(0.0)),
+        B::Sgcn(c) => {
+            let (d, h, g) = (c.attention_dims as f64, c.heads as f64, c.gcn_dims as f64);
+            let attention = layer(1.0, d, 1.0) + 2.0 * layer(d, d, 1.0);
+            let masks = 2.0 * c.asymmetric_layers as f64 * (2.0 * layer(h, h, 3.0) + 1.0);
+            let gcn = 2.0 * (layer(1.0, g, 1.0) + layer(g, g, 1.0) + 2.0);
+            let tcns = layer(t, k, 9.0) + (c.tcn_layers as f64 - 1.0).max(0.0) * layer(k, k, 9.0) + c.tcn_layers as f64;
+            2.0 * attention + layer(t, t, 1.0) + 1.0 + masks + gcn + layer(h, h, 1.0) + tcns + layer(g, s, 1.0)
+        }
+        B::Pecnet(c) => {
+            let (f, z, nl) = (c.fdim as f64, c.zdim as f64, c.non_local_dim as f64);
+            let features = 2.0 * f + 2.0;
+            mlp(k, &c.enc_past_size, f)
+                + mlp(2.0, &c.enc_dest_size, f)
+                + mlp(features, &c.non_local_theta_size, nl)
+                + mlp(features, &c.non_local_phi_size, nl)
+                + mlp(features, &c.non_local_g_size, features)
+                + mlp(features, &c.predictor_hidden_size, k * s)
+                + mlp(2.0 * f, &c.enc_latent_size, 2.0 * z)
+                + mlp(f + z, &c.dec_size, 2.0)
+        }
+        B::Lbebm(c) => {
+            let (f, z, nl, hidden) = (c.fdim as f64, c.zdim as f64, c.non_local_dim as f64, c.ebm_hidden_dim as f64);
+            mlp(k, &c.enc_past_size, f)
+                + mlp(2.0, &c.enc_dest_size, f)
+                + mlp(2.0 * f, &c.predictor_hidden_size, k * s)
+                + mlp(2.0 * f, &c.enc_latent_size, 2.0 * z)
+                + mlp(f + z, &c.dec_size, 2.0)
+                + mlp(f, &c.non_local_theta_size, nl)
+                + mlp(f, &c.non_local_phi_size, nl)
+                + mlp(f, &c.non_local_g_size, f)
+                + layer(z + f, hidden, 1.0)
+                + layer(hidden, hidden, 1.0)
+                + layer(hidden, c.ebm_outputs as f64, 1.0)
+        }
+        B::Agentformer(c) => {
+            let (d, ff) = (c.model_dim as f64, c.ff_dim as f64);
+            let attention = 6.0 * d * d + 6.0 * d;
+            let feed_forward = layer(d, ff, 1.0) + layer(ff, d, 1.0);
+            // The sinusoid table is a buffer of max_t_len · d values, in each of the two modules.
+            let positional = c.max_t_len as f64 * d + layer(2.0 * d, d, 1.0);
+            let encoder =
+                layer(1.0, d, 1.0) + positional + c.encoder_layers as f64 * (attention + feed_forward + 4.0 * d);
+            let decoder =
+                layer(1.0, d, 1.0) + positional + c.decoder_layers as f64 * (2.0 * attention + feed_forward + 6.0 * d);
+            encoder + decoder + layer(d, s, 1.0)
+        }
+        B::Implicit(c) => {
+            let stream =
+                |kernel: f64| layer(1.0, s, kernel) + layer(1.0, s, 1.0) + layer(t, k, kernel) + layer(t, k, 1.0) + 2.0;
+            c.bins.len() as f64 * (stream(9.0) + stream(3.0) + 3.0)
+        }
+    }
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
 /// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,6 +174,12 @@ pub struct TrainConfig {
     pub lr_schd_step: usize,
     /// Schedule factor.
     pub lr_schd_gamma: f64,
+    /// Not an official key: epochs at which the learning rate is multiplied by `lr_schd_gamma`
+    /// (PyTorch's `MultiStepLR`), in place of the step every `lr_schd_step` epochs; `[]` keeps
+    /// it constant. Unset (or `null` in a JSON config) takes the model's recipe: none (the step
+    /// schedule) except for the Euclidean SGCN, `[50, 100]` (euclidean-baselines.md §2.3).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr_milestones: Option<Vec<usize>>,
     /// Seed of weight initialisation, anchors and sampling.
     pub seed: u64,
     /// ET or Euclidean.
@@ -113,6 +226,7 @@ impl Default for TrainConfig {
             lr_schd: true,
             lr_schd_step: 64,
             lr_schd_gamma: 0.5,
+            lr_milestones: None,
             seed: 0,
             space: Space::Et,
             data_dir: None,
@@ -140,9 +254,43 @@ impl TrainConfig {
         }
     }
 
-    /// Parses a JSON config; unknown keys and wrong types are errors naming the file.
+    /// The recipe of the original `baseline` model in Euclidean space on `dataset`
+    /// ([`EuclideanRecipe::config`](crate::EuclideanRecipe::config)); a backbone without one is an
+    /// error listing the Euclidean models there are.
+    pub fn euclidean(dataset: &str, baseline: &str) -> Result<Self> {
+        Ok(crate::euclidean::recipe(baseline)?.config(dataset))
+    }
+
+    /// A Euclidean config parsed from `text` with the keys `text` leaves out (and a `null`
+    /// `lr_milestones`) taken from the model's recipe rather than from the ET defaults; other
+    /// configs as they are.
+    fn with_recipe_defaults(self, text: &str) -> Result<Self> {
+        let recipe = match (self.space, crate::euclidean::recipe(&self.baseline)) {
+            (Space::Euclidean, Ok(recipe)) => recipe,
+            // ET space, or no such Euclidean model (`validated` says so).
+            _ => return Ok(self),
+        };
+        let given: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
+        let serde_json::Value::Object(mut merged) =
+            serde_json::to_value(recipe.config(&self.dataset)).map_err(|e| Error::Config(e.to_string()))?
+        else {
+            unreachable!("a config serialises to an object")
+        };
+        for (key, value) in given {
+            if !(key == "lr_milestones" && value.is_null()) {
+                merged.insert(key, value);
+            }
+        }
+        serde_json::from_value(serde_json::Value::Object(merged)).map_err(|e| Error::Config(e.to_string()))
+    }
+
+    /// Parses a JSON config; unknown keys and wrong types are errors naming the file. In
+    /// Euclidean space, missing keys take the model's recipe (`TrainConfig::euclidean`), not the
+    /// ET defaults.
     pub fn from_json(text: &str, origin: &str) -> Result<Self> {
         let config: Self = serde_json::from_str(text).map_err(|e| Error::Config(format!("{origin}: {e}")))?;
+        let config = config.with_recipe_defaults(text).map_err(|e| Error::Config(format!("{origin}: {e}")))?;
         config.validated().map_err(|e| match e {
             Error::Config(message) => Error::Config(format!("{origin}: {message}")),
             other => other,
@@ -162,11 +310,8 @@ impl TrainConfig {
             }
             backbone.validate(self.k as i64).map_err(|e| Error::Config(e.to_string()))?;
         }
-        if self.space == Space::Euclidean && self.baseline != "stgcnn" {
-            return bad(format!(
-                "space euclidean: only the original Social-STGCNN is implemented, not {:?}",
-                self.baseline
-            ));
+        if self.space == Space::Euclidean {
+            crate::euclidean::recipe(&self.baseline)?;
         }
         if self.obs_len < 3 || self.pred_len < 2 || self.traj_dim != 2 {
             return bad("obs_len ≥ 3, pred_len ≥ 2 and traj_dim = 2 are required".into());
@@ -186,12 +331,54 @@ impl TrainConfig {
         if !(self.lr_schd_gamma > 0.0 && self.lr_schd_gamma.is_finite()) {
             return bad(format!("lr_schd_gamma = {}: must be positive and finite", self.lr_schd_gamma));
         }
+        if let Some(milestones) = &self.lr_milestones
+            && !milestones.windows(2).all(|w| w[0] < w[1])
+        {
+            return bad(format!("lr_milestones = {milestones:?}: must be strictly increasing"));
+        }
+        if self.num_samples > MAX_SAMPLES {
+            // The Euclidean baseline draws S futures per pedestrian at prediction time.
+            return bad(format!("num_samples = {}: at most {MAX_SAMPLES}", self.num_samples));
+        }
+        let parameters = self.parameter_bound();
+        if parameters.is_nan() || parameters > MAX_PARAMETERS as f64 {
+            return bad(format!(
+                "the model would hold about {parameters:.3e} parameters, more than the {MAX_PARAMETERS} allowed \
+                 (check obs_len, pred_len, k, num_samples and the backbone sizes)"
+            ));
+        }
+        if let et_registry::BackboneConfig::Pecnet(c) = &self.backbone_config()
+            && c.nonlocal_pools > MAX_POOLS
+        {
+            return bad(format!("nonlocal_pools = {}: at most {MAX_POOLS}", c.nonlocal_pools));
+        }
         if self.space == Space::Euclidean && self.batching.is_some() {
             return bad(
                 "batching applies to ET-space training; the Euclidean baseline keeps its original recipe".into()
             );
         }
         Ok(self)
+    }
+
+    /// An upper bound of the number of values the configured model allocates for its parameters
+    /// and buffers (the backbone in ET space, the original Social-STGCNN in Euclidean space), from
+    /// the sizes alone, before anything is allocated. [`validated`](Self::validated) refuses more
+    /// than 2²⁷ (512 MiB of float32; the reference models hold a few million), so that a config or
+    /// checkpoint with absurd sizes is an error rather than an allocation that aborts the process
+    /// or exhausts the memory. It also refuses more than 10,000 samples and, for PECNet, more than
+    /// 1,024 non-local pooling rounds.
+    pub fn parameter_bound(&self) -> f64 {
+        let (k, s) = (self.k as f64, self.num_samples as f64);
+        match self.space {
+            Space::Euclidean if self.baseline == "sgcn" => match self.backbone_config() {
+                et_registry::BackboneConfig::Sgcn(c) => {
+                    sgcn_euclidean_bound(&c, self.obs_len as f64, self.pred_len as f64)
+                }
+                _ => f64::NAN,
+            },
+            Space::Euclidean => stgcnn_bound(2.0, 5.0, self.obs_len as f64, self.pred_len as f64, 5.0, 3.0),
+            Space::Et => backbone_bound(&self.backbone_config(), k, s),
+        }
     }
 
     /// The batching regime: the configured one, or the backbone's in the reference (§4.2).
@@ -233,7 +420,13 @@ impl TrainConfig {
 
     /// Learning rate of an epoch under the step schedule.
     pub fn lr_at(&self, epoch: usize) -> f64 {
-        if self.lr_schd { self.lr * self.lr_schd_gamma.powi((epoch / self.lr_schd_step) as i32) } else { self.lr }
+        // The step count saturates: `as i32` alone wrapped past 2³¹ steps (a negative power).
+        let steps = i32::try_from(epoch / self.lr_schd_step).unwrap_or(i32::MAX);
+        // MultiStepLR: one factor per milestone reached.
+        let steps = self.lr_milestones.as_ref().map_or(steps, |milestones| {
+            i32::try_from(milestones.iter().filter(|&&m| m <= epoch).count()).unwrap_or(i32::MAX)
+        });
+        if self.lr_schd { self.lr * self.lr_schd_gamma.powi(steps) } else { self.lr }
     }
 }
 
@@ -275,6 +468,96 @@ mod tests {
         let error = TrainConfig::from_json(r#"{"backbone": {"stgcnn": {"n_txpcnn": 1}}}"#, "small.json")
             .expect_err("too few layers");
         assert!(error.to_string().contains("n_txpcnn"), "{error}");
+    }
+
+    /// The values every backbone (and the Euclidean baseline) really allocates, for the reference
+    /// sizes and for larger and smaller ones, are at most `parameter_bound` and not far below:
+    /// the bound that keeps absurd sizes out must stay an upper bound when a backbone changes.
+    #[test]
+    fn the_parameter_bound_bounds_what_every_backbone_allocates() {
+        let scaled = |name: &str, factor: f64| {
+            let mut sizes = serde_json::to_value(et_registry::entry(name).expect("registered").default_config())
+                .expect("serialises");
+            fn scale(v: &mut serde_json::Value, factor: f64) {
+                match v {
+                    serde_json::Value::Array(items) => items.iter_mut().for_each(|i| scale(i, factor)),
+                    serde_json::Value::Object(map) => map.values_mut().for_each(|i| scale(i, factor)),
+                    serde_json::Value::Number(n) if n.is_u64() => {
+                        let value = n.as_u64().expect("u64") as f64;
+                        *v = serde_json::json!(((value * factor).round() as u64).max(1));
+                    }
+                    _ => {}
+                }
+            }
+            if name != "implicit" {
+                scale(&mut sizes, factor);
+            }
+            if let Some(heads) = sizes.pointer_mut(&format!("/{name}/heads")) {
+                *heads = serde_json::json!(1);
+            }
+            serde_json::from_value::<et_registry::BackboneConfig>(sizes).expect("sizes")
+        };
+        let mut checked = 0;
+        for entry in et_registry::BACKBONES {
+            for (factor, k, s) in [(1.0, 6, 20), (2.0, 4, 3), (0.5, 12, 40)] {
+                let sizes = scaled(entry.name, factor);
+                if sizes.validate(k).is_err() {
+                    continue;
+                }
+                let config = TrainConfig {
+                    baseline: entry.name.into(),
+                    backbone: Some(sizes.clone()),
+                    k: k as usize,
+                    num_samples: s as usize,
+                    ..TrainConfig::default()
+                };
+                let vars = tch::nn::VarStore::new(tch::Device::Cpu);
+                let _backbone = sizes.build(&vars.root(), k, s).expect("builds");
+                let actual: i64 = vars.variables().values().map(tch::Tensor::numel).map(|n| n as i64).sum();
+                let bound = config.parameter_bound();
+                assert!(
+                    actual as f64 <= bound && bound <= 3.0 * actual as f64 + 1000.0,
+                    "{} ×{factor}: {actual} values, bound {bound}",
+                    entry.name
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= et_registry::BACKBONES.len(), "{checked} configurations checked");
+        for (obs_len, pred_len) in [(8, 12), (3, 30)] {
+            let config = TrainConfig { obs_len, pred_len, ..TrainConfig::euclidean_stgcnn("eth") };
+            let vars = tch::nn::VarStore::new(tch::Device::Cpu);
+            let _net = et_stgcnn::EuclideanStgcnn::new(&vars.root(), obs_len as i64, pred_len as i64);
+            let actual: i64 = vars.variables().values().map(tch::Tensor::numel).map(|n| n as i64).sum();
+            let bound = config.parameter_bound();
+            assert!(
+                actual as f64 <= bound && bound <= 3.0 * actual as f64 + 1000.0,
+                "euclidean: {actual} values, bound {bound}"
+            );
+        }
+    }
+
+    #[test]
+    fn absurd_sizes_are_refused_before_anything_is_allocated() {
+        for json in [
+            r#"{"backbone": {"stgcnn": {"n_txpcnn": 2147483648}}}"#,
+            r#"{"baseline": "pecnet", "backbone": {"pecnet": {"dec_size": [1099511627776]}}}"#,
+            r#"{"num_samples": 1000000000}"#,
+            r#"{"space": "euclidean", "num_samples": 18446744073709551615}"#,
+            r#"{"space": "euclidean", "obs_len": 100000000, "pred_len": 100000000}"#,
+            r#"{"baseline": "agentformer", "backbone": {"agentformer": {"max_t_len": 4611686018427387904}}}"#,
+            r#"{"baseline": "pecnet", "backbone": {"pecnet": {"nonlocal_pools": 1000000000}}}"#,
+        ] {
+            let error = TrainConfig::from_json(json, "huge.json").expect_err(json).to_string();
+            assert!(
+                error.contains("huge.json") && (error.contains("parameters") || error.contains("at most")),
+                "{error}"
+            );
+        }
+        for entry in et_registry::BACKBONES {
+            let config = TrainConfig { baseline: entry.name.into(), ..TrainConfig::default() };
+            assert!(config.parameter_bound() < MAX_PARAMETERS as f64 / 8.0, "{}", entry.name);
+        }
     }
 
     fn et_stgcnn_sizes(n_txpcnn: usize) -> et_stgcnn::EtStgcnnConfig {

@@ -17,6 +17,7 @@
 mod checkpoint;
 mod config;
 mod error;
+mod euclidean;
 mod lock;
 mod optim;
 mod record;
@@ -26,11 +27,14 @@ mod trainer;
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
 pub use config::{Batching, Space, TrainConfig};
 pub use error::{Error, Result};
-pub use optim::{AdamW, Optimizer, Sgd};
+pub use euclidean::{
+    EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, OptimizerKind, Schedule, build_euclidean,
+    euclidean_accumulate, recipe as euclidean_recipe, sample_paths,
+};
+pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};
 pub use state_cache::{CacheOutcome, StateCache};
 pub use trainer::{
-    EuclideanScene, ObsNoise, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device,
-    euclidean_accumulate, load_split, load_trained, prepare_collated, prepare_scenes, select_pedestrians, train,
-    train_collated_epoch, train_epoch,
+    ObsNoise, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device, load_split, load_trained,
+    prepare_collated, prepare_scenes, select_pedestrians, train, train_collated_epoch, train_epoch,
 };

@@ -142,18 +142,89 @@ impl Optimizer for AdamW {
     fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String> {
         let find = |key: &str| state.iter().find(|(n, _)| n == key).map(|(_, t)| t);
         let mut missing = Vec::new();
-        match find("step") {
-            Some(t) => self.step = t.int64_value(&[0]),
-            None => missing.push("step".into()),
+        // A tensor of another shape or kind counts as missing (`copy_` would panic, or broadcast).
+        match find("step").filter(|t| t.numel() == 1).and_then(|t| t.f_int64_value(&[0]).ok()) {
+            Some(step) if step >= 0 => self.step = step,
+            _ => missing.push("step".into()),
         }
         for (((name, _), m), v) in self.params.iter().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
             for (prefix, target) in [("exp_avg", &mut *m), ("exp_avg_sq", &mut *v)] {
-                match find(&format!("{prefix}.{name}")) {
-                    Some(t) => tch::no_grad(|| target.copy_(t)),
-                    None => missing.push(format!("{prefix}.{name}")),
+                let key = format!("{prefix}.{name}");
+                match find(&key).filter(|t| t.size() == target.size() && t.kind() == target.kind()) {
+                    Some(t) if tch::no_grad(|| target.f_copy_(t)).is_ok() => {}
+                    _ => missing.push(key),
                 }
             }
         }
         missing
+    }
+}
+
+/// PyTorch's `Adam` (`torch.optim.Adam`, β = (0.9, 0.999), ε = 1e-8, no AMSGrad) with
+/// **coupled** L2 weight decay: the decay is added to the gradient, `g ← g + wd·θ`, *before* the
+/// moments, so it is rescaled by the adaptive denominator (unlike [`AdamW`], which shrinks the
+/// weights directly). The Euclidean SGCN recipe (euclidean-baselines.md §2.3). Per step t, for
+/// every parameter with a gradient (the others are skipped, as PyTorch does; the stored gradient
+/// itself is left as it is):
+/// - `m ← β₁·m + (1 − β₁)·g`, `v ← β₂·v + (1 − β₂)·g²`;
+/// - `θ ← θ − lr/(1 − β₁ᵗ) · m / (√v / √(1 − β₂ᵗ) + ε)`.
+///
+/// Its state (the moments and the step count) has [`AdamW`]'s names and format.
+pub struct Adam {
+    /// The parameters, moments and step count, in [`AdamW`]'s layout (its own decay unused).
+    moments: AdamW,
+    weight_decay: f64,
+}
+
+impl Adam {
+    /// Over the trainable variables, in name order, with L2 coefficient `weight_decay`.
+    pub fn new(params: Vec<(String, Tensor)>, weight_decay: f64) -> Self {
+        Self { moments: AdamW::new(params, 0.0), weight_decay }
+    }
+
+    /// Optimizer steps taken.
+    pub fn steps(&self) -> i64 {
+        self.moments.step
+    }
+}
+
+impl Optimizer for Adam {
+    fn zero_grad(&mut self) {
+        self.moments.zero_grad();
+    }
+
+    fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        self.moments.clip_grad_norm(max_norm)
+    }
+
+    fn step(&mut self, lr: f64) {
+        let state = &mut self.moments;
+        state.step += 1;
+        let t = i32::try_from(state.step).unwrap_or(i32::MAX);
+        let bias1 = 1.0 - BETA1.powi(t);
+        let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt();
+        let weight_decay = self.weight_decay;
+        tch::no_grad(|| {
+            for (((_, p), m), v) in state.params.iter_mut().zip(&mut state.exp_avg).zip(&mut state.exp_avg_sq) {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let g = if weight_decay != 0.0 { g + &*p * weight_decay } else { g };
+                let _ = m.g_mul_scalar_(BETA1).g_add_(&(&g * (1.0 - BETA1)));
+                let _ = v.g_mul_scalar_(BETA2).g_add_(&(g.square() * (1.0 - BETA2)));
+                let denom = v.sqrt() / bias2_sqrt + EPS;
+                let _ = p.g_sub_(&(&*m / denom * (lr / bias1)));
+            }
+        });
+    }
+
+    /// [`AdamW`]'s: `step`, `exp_avg.<param>`, `exp_avg_sq.<param>`.
+    fn state(&self) -> Vec<(String, Tensor)> {
+        self.moments.state()
+    }
+
+    fn load_state(&mut self, state: &[(String, Tensor)]) -> Vec<String> {
+        self.moments.load_state(state)
     }
 }

@@ -82,7 +82,11 @@ impl StateCache {
                 eprintln!("{}: unreadable ET-state cache entry ({e}); refitting", path.display());
                 CacheOutcome::Refitted
             }
-            Ok(text) => match read_entry(&text, &key, &path) {
+            Ok(text) => match read_entry(&text, &key, &path).and_then(|state| {
+                let s = anchors.clone().check().map_err(|e| e.to_string())?.n_anchors();
+                let expected = (2 * obs.shape()[1], 2 * fut.shape()[1], k, s, static_dist);
+                consistent(&state, expected).map(|()| state)
+            }) {
                 Ok(state) => return Ok((state, CacheOutcome::Hit)),
                 Err(why) => {
                     eprintln!("{}: {why}; refitting", path.display());
@@ -96,6 +100,42 @@ impl StateCache {
         write_file_atomic(&path, serde_json::to_string(&entry).expect("JSON values serialise").as_bytes())?;
         Ok((state, outcome))
     }
+}
+
+/// Whether a stored state is one a fit with these arguments can give: `u_obs` `(2·T_obs, k)`,
+/// `u_pred` `(2·T_pred, k)`, anchors `(k, S)` in both groups, finite values, the same threshold.
+/// An entry whose checksum was recomputed after an edit would otherwise be used as it is.
+fn consistent(
+    state: &EtState,
+    (obs_dim, pred_dim, k, s, static_dist): (usize, usize, usize, usize, f64),
+) -> std::result::Result<(), String> {
+    let groups = [
+        ("moving", &state.space.moving, &state.anchors.moving),
+        ("static", &state.space.stationary, &state.anchors.stationary),
+    ];
+    for (name, descriptor, anchors) in groups {
+        let shapes = [
+            ("u_obs", descriptor.obs.vectors().dim(), (obs_dim, k)),
+            ("u_pred", descriptor.pred.vectors().dim(), (pred_dim, k)),
+            ("anchors", anchors.centers().dim(), (k, s)),
+        ];
+        for (what, got, expected) in shapes {
+            if got != expected {
+                return Err(format!("corrupt ET-state cache entry ({name}.{what} is {got:?}, expected {expected:?})"));
+            }
+        }
+        let (u_obs, u_pred, centers) = (descriptor.obs.vectors(), descriptor.pred.vectors(), anchors.centers());
+        if !u_obs.iter().chain(u_pred.iter()).chain(centers.iter()).all(|v| v.is_finite()) {
+            return Err(format!("corrupt ET-state cache entry ({name} holds non-finite values)"));
+        }
+    }
+    if state.space.static_dist.to_bits() != static_dist.to_bits() {
+        return Err(format!(
+            "corrupt ET-state cache entry (static_dist {} for {static_dist})",
+            state.space.static_dist
+        ));
+    }
+    Ok(())
 }
 
 fn checksum(state: &Value) -> String {

@@ -9,7 +9,6 @@ use et_anchors::AnchorParams;
 use et_data::{Scene, SequenceConfig, Split, SplitData, collated_batches};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
-use et_stgcnn::EuclideanStgcnn;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -21,13 +20,14 @@ use tch::{Device, Kind, Tensor};
 use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
 use crate::config::{Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
-use crate::optim::{AdamW, Optimizer, Sgd};
+use crate::euclidean::{EuclideanLearner, EuclideanModel, EuclideanScene, build_euclidean, sample_paths};
+use crate::optim::{AdamW, Optimizer};
 use crate::record::{EpochRecord, Invocation, RunRecord};
 use crate::state_cache::StateCache;
 
 /// Runs `f` right after seeding libtorch's global generator, holding a process-wide lock, so that
 /// runs on several threads of one process (e.g. `--jobs`) draw the same numbers as alone.
-fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
+pub(crate) fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
     static GLOBAL_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = GLOBAL_RNG.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     tch::manual_seed(seed);
@@ -36,7 +36,7 @@ fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
 
 /// A fresh permutation of `n` items for one training epoch, drawn from libtorch's generator
 /// seeded by (seed, epoch): shuffled every epoch like the originals, and the same after a resume.
-fn epoch_permutation(seed: u64, epoch: usize, n: usize) -> Vec<usize> {
+pub(crate) fn epoch_permutation(seed: u64, epoch: usize, n: usize) -> Vec<usize> {
     let seed = (seed as i64).wrapping_mul(1_000_003).wrapping_add(epoch as i64);
     let order: Vec<i64> =
         seeded(seed, || Tensor::randperm(n as i64, (Kind::Int64, Device::Cpu))).try_into().expect("int64 permutation");
@@ -138,11 +138,6 @@ pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> Res
     Ok(EigenTrajectory { state, backbone, device })
 }
 
-/// The Euclidean baseline a config describes, initialised like [`build_model`].
-fn build_euclidean(config: &TrainConfig, vars: &VarStore) -> EuclideanStgcnn {
-    seeded(config.seed as i64, || EuclideanStgcnn::new(&vars.root(), config.obs_len as i64, config.pred_len as i64))
-}
-
 /// One prepared batch per scene (the sequenced regime).
 pub fn prepare_scenes(model: &EigenTrajectory, scenes: &[Scene], with_future: bool) -> Result<Vec<PreparedBatch>> {
     scenes
@@ -180,7 +175,7 @@ fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> Result<f64> {
 }
 
 /// A model with its data and optimizer, as the epoch loop sees it.
-trait Learner {
+pub(crate) trait Learner {
     /// One training epoch.
     fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss>;
     /// The selection metric on the validation scenes (lower is better).
@@ -194,12 +189,12 @@ trait Learner {
 }
 
 /// What a training epoch reports.
-struct EpochLoss {
+pub(crate) struct EpochLoss {
     /// Mean loss per forward (scene or batch) in total and term by term; for display only, as in
     /// the reference.
-    means: LossMeans,
+    pub(crate) means: LossMeans,
     /// Optimizer steps taken.
-    steps: usize,
+    pub(crate) steps: usize,
 }
 
 /// Mean training loss of an epoch per forward: the total and each named term.
@@ -281,7 +276,7 @@ impl Learner for EtLearner {
     }
 }
 
-fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Optimizer) -> Result<()> {
+pub(crate) fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &mut dyn Optimizer) -> Result<()> {
     checkpoint::load_weights(snapshot, vars)?;
     let missing = optimizer.load_state(&checkpoint::load_optimizer(snapshot)?);
     if missing.is_empty() {
@@ -373,15 +368,8 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             run_epochs(&mut learner, config, dir, record, options)
         }
         Space::Euclidean => {
-            let net = build_euclidean(config, &vars);
-            let mut optimizer = Sgd::new(vars.variables().into_iter().collect());
-            if let Some(snapshot) = &resumed {
-                load_resumable(snapshot, &mut vars, &mut optimizer)?;
-            }
+            let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), &train_data, &val_data)?;
             let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, "nll"));
-            let train = train_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
-            let val = val_data.scenes.iter().map(|s| EuclideanScene::new(s, options.device)).collect();
-            let mut learner = EuclideanLearner { net, vars, optimizer, config: config.clone(), train, val };
             run_epochs(&mut learner, config, dir, record, options)
         }
     }
@@ -543,134 +531,6 @@ fn run_epochs(
         stopped_early,
         train_seconds_per_epoch: train_seconds / trained.max(1) as f64,
     })
-}
-
-/// One scene in the Euclidean baseline's terms: displacements and their graph.
-pub struct EuclideanScene {
-    /// `(T_obs, N, 2)`; the first observed displacement is 0, as in the original loader.
-    rel_obs: Tensor,
-    /// `(T_obs, N, N)`.
-    adjacency: Tensor,
-    /// `(T_pred, N, 2)`; the first is the first future point minus the last observed one.
-    rel_fut: Tensor,
-}
-
-impl EuclideanScene {
-    /// Observed displacements, `(T_obs, N, 2)`.
-    pub fn rel_obs(&self) -> &Tensor {
-        &self.rel_obs
-    }
-
-    /// Their graph, `(T_obs, N, N)`.
-    pub fn adjacency(&self) -> &Tensor {
-        &self.adjacency
-    }
-
-    /// Converts a scene (once; reused every epoch).
-    pub fn new(scene: &Scene, device: Device) -> Self {
-        let (rel_obs, rel_fut) = displacements(scene.obs.view(), Some(scene.fut.view()));
-        let rel_obs = rel_obs.to_device(device);
-        let adjacency = EuclideanStgcnn::adjacency(&rel_obs);
-        Self { rel_obs, adjacency, rel_fut: rel_fut.expect("futures given").to_device(device) }
-    }
-}
-
-/// Displacements `p_t − p_{t−1}` over the window, `rel_0 = 0`, as `(T, N, 2)` tensors.
-fn displacements(obs: ndarray::ArrayView3<f64>, fut: Option<ndarray::ArrayView3<f64>>) -> (Tensor, Option<Tensor>) {
-    let (n, t_obs, _) = obs.dim();
-    let rel = |traj: &dyn Fn(usize, usize, usize) -> f64, steps: usize, first_prev: &dyn Fn(usize, usize) -> f64| {
-        let mut out = vec![0f32; steps * n * 2];
-        for t in 0..steps {
-            for p in 0..n {
-                for d in 0..2 {
-                    let prev = if t == 0 { first_prev(p, d) } else { traj(p, t - 1, d) };
-                    out[(t * n + p) * 2 + d] = (traj(p, t, d) - prev) as f32;
-                }
-            }
-        }
-        Tensor::from_slice(&out).view([steps as i64, n as i64, 2])
-    };
-    let rel_obs = rel(&|p, t, d| obs[[p, t, d]], t_obs, &|p, d| obs[[p, 0, d]]);
-    let rel_fut = fut.map(|f| rel(&|p, t, d| f[[p, t, d]], f.shape()[1], &|p, d| obs[[p, t_obs - 1, d]]));
-    (rel_obs, rel_fut)
-}
-
-struct EuclideanLearner {
-    net: EuclideanStgcnn,
-    vars: VarStore,
-    optimizer: Sgd,
-    config: TrainConfig,
-    train: Vec<EuclideanScene>,
-    val: Vec<EuclideanScene>,
-}
-
-/// The original's scene accumulation (euclidean-baselines.md §0.4): with a 1-based counter b, scene
-/// b's loss is added unless b is a multiple of `batch` or the last scene; at those scenes the
-/// sum / `batch` is one group (so each step sees 127 of 128 scene losses), handed to `step`.
-/// Returns the mean group loss.
-pub fn euclidean_accumulate(
-    net: &EuclideanStgcnn,
-    batch: usize,
-    scenes: &[&EuclideanScene],
-    train: bool,
-    mut step: impl FnMut(Tensor),
-) -> (f64, usize) {
-    let mut sum: Option<Tensor> = None;
-    let (mut total, mut groups) = (0.0, 0usize);
-    for (b, scene) in scenes.iter().enumerate().map(|(b, s)| (b + 1, s)) {
-        let params = net.forward(&scene.rel_obs, &scene.adjacency, train);
-        let loss = et_loss::bivariate_nll(&params, &scene.rel_fut);
-        if b % batch != 0 && b != scenes.len() {
-            sum = Some(match sum.take() {
-                Some(s) => s + loss,
-                None => loss,
-            });
-        } else if let Some(s) = sum.take() {
-            let group = s / batch as f64;
-            total += group.double_value(&[]);
-            groups += 1;
-            step(group);
-        }
-    }
-    (total / groups.max(1) as f64, groups)
-}
-
-impl Learner for EuclideanLearner {
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
-        let order = epoch_permutation(self.config.seed, epoch, self.train.len());
-        let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i]).collect();
-        let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
-        let (mean, steps) = euclidean_accumulate(&self.net, self.config.batch_size, &scenes, true, |group| {
-            optimizer.zero_grad();
-            group.backward();
-            if let Some(max_norm) = clip {
-                optimizer.clip_grad_norm(max_norm);
-            }
-            optimizer.step(lr);
-        });
-        Ok(EpochLoss { means: LossMeans { total: mean, terms: BTreeMap::from([("nll".to_string(), mean)]) }, steps })
-    }
-
-    fn validate(&self) -> Result<f64> {
-        let scenes: Vec<&EuclideanScene> = self.val.iter().collect();
-        tch::no_grad(|| {
-            let (mean, groups) = euclidean_accumulate(&self.net, self.config.batch_size, &scenes, false, |_| {});
-            // The original divides the summed group means by the number of scenes.
-            Ok(mean * groups as f64 / scenes.len().max(1) as f64)
-        })
-    }
-
-    fn vars(&self) -> &VarStore {
-        &self.vars
-    }
-
-    fn optimizer(&self) -> &dyn Optimizer {
-        &self.optimizer
-    }
-
-    fn extra_state(&self) -> Value {
-        Value::Null
-    }
 }
 
 /// One epoch of the sequenced regime: one scene per forward, in fixed order; the scene losses of
@@ -861,7 +721,7 @@ impl ObsNoise {
 /// The learned model of a snapshot.
 enum TrainedModel {
     Et(Box<EigenTrajectory>),
-    Euclidean(Box<EuclideanStgcnn>),
+    Euclidean(Box<dyn EuclideanModel>),
 }
 
 /// A trained model loaded from a snapshot folder (`…/best` or `…/latest`).
@@ -898,7 +758,7 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
     // lock, so loading cannot disturb seeded work on other threads.
     let model = match state {
         Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars)?)),
-        None => TrainedModel::Euclidean(Box::new(build_euclidean(&config, &vars))),
+        None => TrainedModel::Euclidean(build_euclidean(&config, &vars)?),
     };
     checkpoint::load_weights(&dir, &mut vars)?;
     Ok(Trained { config, model, _vars: vars })
@@ -983,17 +843,16 @@ impl Trained {
                 let batch = model.prepare(obs, None, vec![n])?;
                 tch::no_grad(|| model.forward(&batch, false))?.futures
             }
-            TrainedModel::Euclidean(net) => {
+            TrainedModel::Euclidean(model) => {
                 let device = self._vars.device();
-                let (rel_obs, _) = displacements(obs, None);
-                let rel_obs = rel_obs.to_device(device);
+                let scene = EuclideanScene::observed(obs, model.as_ref(), device);
                 let last: Vec<f32> =
                     obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).iter().map(|&v| v as f32).collect();
                 let last = Tensor::from_slice(&last).view([n, 2]).to_device(device);
-                tch::no_grad(|| {
-                    let params = net.forward(&rel_obs, &EuclideanStgcnn::adjacency(&rel_obs), false);
-                    EuclideanStgcnn::sample_paths(&params, &last, self.config.num_samples as i64)
-                })
+                tch::no_grad(|| -> Result<Tensor> {
+                    let params = model.forward(&scene, false)?;
+                    Ok(sample_paths(&params, &last, self.config.num_samples as i64))
+                })?
             }
         };
         let futures = to_array4(&futures.to_kind(Kind::Float));
