@@ -18,7 +18,8 @@ pub const STATE_CACHE: &str = "runs/cache/et-state";
 /// How a table command runs its cells: the options every table shares.
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// Epochs per cell (default: the recipe's, 256 in ET space and 250 for Euclidean STGCNN).
+    /// Epochs per cell (default: the recipe's, 256 in ET space, 250 for Euclidean STGCNN and 300
+    /// for Euclidean SGCN).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Seeds to train, comma-separated (the report shows every finished seed).
@@ -168,7 +169,8 @@ impl Cell {
     pub fn config(&self, epochs: Option<usize>) -> Result<TrainConfig> {
         let mut config = match self.space {
             Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
-            Space::Euclidean => TrainConfig::euclidean_stgcnn(&self.dataset),
+            Space::Euclidean => TrainConfig::euclidean(&self.dataset, &self.backbone)
+                .with_context(|| format!("cell {}", self.name()))?,
         };
         config.baseline = self.backbone.clone();
         config.seed = self.seed;
