@@ -1,7 +1,8 @@
 //! Milliseconds per training scene (forward, backward and the amortised optimizer step) and per
-//! inference scene of every registered ET backbone and of the Euclidean Social-STGCNN and SGCN, on eth's
-//! first 256 training scenes; "train" is the sequenced regime, "train, collated" the collated one
-//! (batches of ≥ 128 pedestrians, regrouped and collated every epoch, as the trainer does).
+//! inference scene of every registered ET backbone and of the Euclidean Social-STGCNN and SGCN (each
+//! with its recipe's optimizer), on eth's first 256 training scenes; "train" is the sequenced
+//! regime, "train, collated" the collated one (batches of ≥ 128 pedestrians, regrouped and collated
+//! every epoch, as the trainer does).
 //!
 //! The subset misses eth's large scenes, so these figures under-predict a real epoch (by about 3×
 //! for STGCNN): `cargo xtask bench epochs` times whole real epochs.

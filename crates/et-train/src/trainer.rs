@@ -1,5 +1,6 @@
-//! The trainers of the reference (§4.2) for ET-space models, sequenced and collated, and the
-//! Euclidean baseline's; resumable checkpoints; the test pass.
+//! The trainers of the reference (§4.2) for ET-space models, sequenced and collated, and the epoch
+//! loop the Euclidean baselines ([`crate::euclidean`]) share with them; resumable checkpoints; the
+//! test pass.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -202,7 +203,7 @@ pub(crate) struct EpochLoss {
 pub struct LossMeans {
     /// The loss that was optimised.
     pub total: f64,
-    /// Its terms by name (ET: `coeff`, `ade`, `fde`; Euclidean STGCNN: `nll`).
+    /// Its terms by name (ET: `coeff`, `ade`, `fde`; Euclidean: `nll`).
     pub terms: BTreeMap<String, f64>,
 }
 

@@ -302,3 +302,58 @@ fn the_committed_stgcnn_euclidean_zara1_cell_tests_to_its_recorded_metrics() {
         assert!((value - recorded).abs() <= 1e-6, "{name}: {value} vs recorded {recorded}");
     }
 }
+
+/// The first epoch of the committed Euclidean Social-STGCNN zara1 cell, retrained from its
+/// recorded config through the trait and the recipe's optimizer, has exactly the recorded
+/// training loss and validation NLL (same initialisation, shuffle, accumulation and SGD steps).
+#[test]
+fn the_committed_stgcnn_euclidean_zara1_cell_retrains_its_first_epoch_exactly() {
+    let cell = workspace().join("results/cells/stgcnn-euclidean-zara1-s0");
+    let read = |path: PathBuf| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("committed")).expect("json")
+    };
+    let config: TrainConfig = serde_json::from_value(read(cell.join("cell.json"))["config"].clone()).expect("config");
+    assert_eq!(config, TrainConfig::euclidean("zara1", "stgcnn").expect("recipe"));
+    let recorded = read(cell.join("run/latest/state.json"))["history"][0].clone();
+    let root = tempfile::tempdir().expect("tempdir");
+    let options = RunOptions { stop_after: Some(1), ..RunOptions::default() };
+    train(&config, root.path(), &options).expect("one epoch");
+    let epoch = history(root.path())[0].clone();
+    for key in ["lr", "train_loss", "val"] {
+        assert_eq!(epoch[key].as_f64(), recorded[key].as_f64(), "{key}");
+        assert!(epoch[key].as_f64().is_some());
+    }
+}
+
+/// The parameter bound that keeps absurd sizes out holds for the Euclidean SGCN (25,369 values
+/// with the original sizes) and for other sizes and windows, and is not far above.
+#[test]
+fn the_parameter_bound_bounds_the_euclidean_sgcn() {
+    let sizes = [
+        et_sgcn::SgcnConfig::default(),
+        et_sgcn::SgcnConfig { attention_dims: 32, heads: 2, gcn_dims: 8, tcn_layers: 3, ..Default::default() },
+    ];
+    for (i, sizes) in sizes.into_iter().enumerate() {
+        for (obs_len, pred_len) in [(8, 12), (3, 30)] {
+            let config = TrainConfig {
+                obs_len,
+                pred_len,
+                backbone: Some(et_registry::BackboneConfig::Sgcn(sizes.clone())),
+                ..TrainConfig::euclidean("eth", "sgcn").expect("recipe")
+            }
+            .validated()
+            .expect("valid");
+            let vars = tch::nn::VarStore::new(tch::Device::Cpu);
+            let _model = build_euclidean(&config, &vars).expect("builds");
+            let actual: i64 = vars.variables().values().map(Tensor::numel).map(|n| n as i64).sum();
+            if i == 0 && (obs_len, pred_len) == (8, 12) {
+                assert_eq!(actual, 25_369, "the spec's verified count");
+            }
+            let bound = config.parameter_bound();
+            assert!(
+                actual as f64 <= bound && bound <= 1.2 * actual as f64,
+                "{sizes:?} {obs_len}→{pred_len}: {actual} vs {bound}"
+            );
+        }
+    }
+}
