@@ -16,6 +16,7 @@ use et_train::{
     AdamW, EuclideanScene, TrainConfig, build_euclidean, build_model, euclidean_accumulate, euclidean_recipe,
     load_split, prepare_collated, prepare_scenes, sample_paths, train_collated_epoch, train_epoch,
 };
+use indicatif::ProgressBar;
 use tch::nn::VarStore;
 
 const SCENES: usize = 256;
@@ -45,7 +46,7 @@ fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, sc
     group.throughput(Throughput::Elements(SCENES as u64));
     group.sample_size(20);
     group.bench_function("train", |b| {
-        b.iter(|| train_epoch(&model, &mut optimizer, &batches, config, 1e-3).expect("epoch"))
+        b.iter(|| train_epoch(&model, &mut optimizer, &batches, config, 1e-3, &ProgressBar::hidden()).expect("epoch"))
     });
     let sizes: Vec<usize> = scenes.iter().map(Scene::num_peds).collect();
     let order: Vec<usize> = (0..sizes.len()).collect();
@@ -54,7 +55,8 @@ fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, sc
         b.iter(|| {
             let groups = collated_batches(&sizes, &order, config.batch_size, false);
             let batches = prepare_collated(&model, &batches, &groups);
-            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3).expect("epoch")
+            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3, &ProgressBar::hidden())
+                .expect("epoch")
         })
     });
     group.bench_function("backbone forward only, train mode", |b| {

@@ -16,6 +16,7 @@ use std::path::Path;
 use et_data::{Scene, SplitData};
 use et_sgcn::EuclideanSgcn;
 use et_stgcnn::EuclideanStgcnn;
+use indicatif::ProgressBar;
 use serde_json::Value;
 use tch::nn::{self, VarStore};
 use tch::{Device, Tensor};
@@ -23,7 +24,7 @@ use tch::{Device, Tensor};
 use crate::config::{Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::optim::{Adam, Optimizer, Sgd};
-use crate::trainer::{EpochLoss, Learner, LossMeans, epoch_permutation, load_resumable, seeded};
+use crate::trainer::{EpochLoss, Learner, LossMeans, epoch_permutation, load_resumable, restart, seeded};
 
 /// A Euclidean baseline: the Gaussian parameters of a scene's future displacements from its
 /// observed ones.
@@ -391,12 +392,15 @@ impl EuclideanLearner {
 }
 
 impl Learner for EuclideanLearner {
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
+    fn train_epoch(&mut self, epoch: usize, lr: f64, progress: &ProgressBar) -> Result<EpochLoss> {
         let order = epoch_permutation(self.config.seed, epoch, self.train.len());
         let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i]).collect();
         let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
+        // Counted per optimizer step: the forwards happen inside the accumulation.
+        restart(progress, scenes.len().div_ceil(self.config.batch_size));
         let (mean, steps) =
             euclidean_accumulate(self.model.as_ref(), self.config.batch_size, &scenes, true, |group| {
+                progress.inc(1);
                 optimizer.zero_grad();
                 group.backward();
                 if let Some(max_norm) = clip {

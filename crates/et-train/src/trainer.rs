@@ -10,7 +10,7 @@ use et_anchors::AnchorParams;
 use et_data::{Scene, SequenceConfig, Split, SplitData, collated_batches};
 use et_metrics::{COLLISION_DISTANCE, PedMetrics};
 use et_model::{EigenTrajectory, EtState, PreparedBatch, to_array4};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -178,7 +178,8 @@ fn validate(model: &EigenTrajectory, batches: &[PreparedBatch]) -> Result<f64> {
 /// A model with its data and optimizer, as the epoch loop sees it.
 pub(crate) trait Learner {
     /// One training epoch.
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss>;
+    /// One training epoch; `steps` counts its forwards (a bar on a terminal, hidden otherwise).
+    fn train_epoch(&mut self, epoch: usize, lr: f64, steps: &ProgressBar) -> Result<EpochLoss>;
     /// The selection metric on the validation scenes (lower is better).
     fn validate(&self) -> Result<f64>;
     /// The weights.
@@ -238,11 +239,11 @@ struct EtLearner {
 }
 
 impl Learner for EtLearner {
-    fn train_epoch(&mut self, epoch: usize, lr: f64) -> Result<EpochLoss> {
+    fn train_epoch(&mut self, epoch: usize, lr: f64, progress: &ProgressBar) -> Result<EpochLoss> {
         let scenes = &self.train;
         match self.config.batching() {
             Batching::Sequenced => Ok(EpochLoss {
-                means: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr)?,
+                means: train_epoch(&self.model, &mut self.optimizer, scenes, &self.config, lr, progress)?,
                 steps: scenes.len().div_ceil(self.config.batch_size),
             }),
             Batching::Collated => {
@@ -258,7 +259,7 @@ impl Learner for EtLearner {
                 }
                 let batches = prepare_collated(&self.model, scenes, &groups);
                 let clip = self.config.clip_grad;
-                let means = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr)?;
+                let means = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr, progress)?;
                 Ok(EpochLoss { means, steps: batches.len() })
             }
         }
@@ -453,7 +454,7 @@ fn run_epochs(
         record.invocations.push(Invocation { first_epoch: start_epoch, by: options.provenance.clone() });
     }
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
-    let bar = progress_bar(options.progress, config.num_epochs, start_epoch);
+    let (bar, steps_bar) = progress_bars(options.progress, config.num_epochs, start_epoch);
     let mut train_seconds = 0.0;
     for epoch in start_epoch..last_epoch {
         if config.stops_early(epoch, record.best_epoch) {
@@ -461,7 +462,7 @@ fn run_epochs(
         }
         let started = Instant::now();
         let lr = config.lr_at(epoch);
-        let EpochLoss { means, steps } = learner.train_epoch(epoch, lr)?;
+        let EpochLoss { means, steps } = learner.train_epoch(epoch, lr, &steps_bar)?;
         let loss = means.total;
         let seconds = started.elapsed().as_secs_f64();
         train_seconds += seconds;
@@ -520,6 +521,7 @@ fn run_epochs(
         bar.set_message(line);
         bar.inc(1);
     }
+    steps_bar.finish_and_clear();
     bar.finish_and_clear();
     let epochs = record.epochs_done;
     let trained = epochs.saturating_sub(start_epoch);
@@ -543,11 +545,14 @@ pub fn train_epoch(
     batches: &[PreparedBatch],
     config: &TrainConfig,
     lr: f64,
+    progress: &ProgressBar,
 ) -> Result<LossMeans> {
     let mut sums = [0.0; 4];
     let mut group: Option<Tensor> = None;
+    restart(progress, batches.len());
     optimizer.zero_grad();
     for (i, batch) in batches.iter().enumerate() {
+        progress.inc(1);
         let loss = model.training_loss(batch, true)?;
         // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
         if add_et_loss(&mut sums, &loss) {
@@ -581,9 +586,12 @@ pub fn train_collated_epoch(
     batches: &[PreparedBatch],
     clip_grad: Option<f64>,
     lr: f64,
+    progress: &ProgressBar,
 ) -> Result<LossMeans> {
     let mut sums = [0.0; 4];
+    restart(progress, batches.len());
     for batch in batches {
+        progress.inc(1);
         optimizer.zero_grad();
         let loss = model.training_loss(batch, true)?;
         if add_et_loss(&mut sums, &loss) {
@@ -597,18 +605,25 @@ pub fn train_collated_epoch(
     Ok(LossMeans::of_et(sums, batches.len()))
 }
 
-/// A bar when `show` and stderr is a terminal; hidden otherwise (the epoch loop then prints lines).
-fn progress_bar(show: bool, total: usize, done: usize) -> ProgressBar {
+/// Two bars when `show` and stderr is a terminal — epochs, and the forwards of the epoch in
+/// progress — hidden otherwise (the epoch loop then prints one line per epoch).
+fn progress_bars(show: bool, total: usize, done: usize) -> (ProgressBar, ProgressBar) {
     if !show || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-        return ProgressBar::hidden();
+        return (ProgressBar::hidden(), ProgressBar::hidden());
     }
-    let bar = ProgressBar::new(total as u64).with_position(done as u64);
-    bar.set_style(
-        ProgressStyle::with_template("epoch {pos}/{len} [{bar:30}] {msg}  ETA {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar
+    let style = |template: &str| ProgressStyle::with_template(template).expect("valid template").progress_chars("=> ");
+    let bars = MultiProgress::new();
+    let epochs = bars.add(ProgressBar::new(total as u64).with_position(done as u64));
+    epochs.set_style(style("epoch {pos}/{len} [{bar:30}] {msg}  ETA {eta}"));
+    let steps = bars.add(ProgressBar::new(0));
+    steps.set_style(style("  this epoch {pos}/{len} forwards [{bar:30}] {per_sec}  ETA {eta}"));
+    (epochs, steps)
+}
+
+/// Starts `progress` over for an epoch of `forwards` forwards.
+pub(crate) fn restart(progress: &ProgressBar, forwards: usize) {
+    progress.set_length(forwards as u64);
+    progress.reset();
 }
 
 /// One test scene: where it comes from, what was observed, what happened and what was predicted.
