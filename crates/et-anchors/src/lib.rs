@@ -29,6 +29,8 @@ use ndarray::{Array2, ArrayView2, ArrayView3, Axis};
 use rand_xoshiro::Xoshiro256Plus;
 use rand_xoshiro::rand_core::SeedableRng;
 
+mod lloyd;
+
 /// Errors of anchor fitting.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -61,9 +63,44 @@ pub enum Error {
 /// `Result` with this crate's [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Which k-means implementation clusters the anchors (`"linfa"` or `"sklearn"` in configs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KMeansAlgorithm {
+    /// linfa-clustering's `KMeans`: plain k-means++ seeding and its "m_k-means" update, which
+    /// counts each old centre as one more member of its cluster. The default, because every
+    /// committed cell's anchors were fitted with it.
+    #[default]
+    Linfa,
+    /// scikit-learn's `KMeans(algorithm="lloyd")`, the reference's clustering: greedy k-means++
+    /// (`2 + ⌊ln S⌋` candidates per centre), plain Lloyd updates, stop on unchanged labels or on the
+    /// relative tolerance, empty clusters moved to the farthest points. Much faster than
+    /// [`Linfa`](Self::Linfa) (`cargo bench -p et-anchors`).
+    Sklearn,
+}
+
+impl KMeansAlgorithm {
+    /// Every implementation, for error messages and option lists.
+    pub const ALL: [Self; 2] = [Self::Linfa, Self::Sklearn];
+
+    /// The name configs and the command line use (`linfa`, `sklearn`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Linfa => "linfa",
+            Self::Sklearn => "sklearn",
+        }
+    }
+
+    /// The implementation of that [`name`](Self::name), if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|a| a.name() == name)
+    }
+}
+
 /// Unchecked k-means hyper-parameters; [`check`](Self::check) validates them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AnchorParams {
+    algorithm: KMeansAlgorithm,
     n_anchors: usize,
     n_runs: usize,
     max_iterations: u64,
@@ -79,7 +116,19 @@ impl AnchorParams {
     /// `n_anchors` clusters with the reference's scikit-learn settings: k-means++ initialisation,
     /// 10 runs, at most 300 iterations, relative tolerance 1e-4, seed 0.
     pub fn new(n_anchors: usize) -> Self {
-        Self { n_anchors, n_runs: 10, max_iterations: 300, tolerance: 1e-4, seed: 0 }
+        Self {
+            algorithm: KMeansAlgorithm::default(),
+            n_anchors,
+            n_runs: 10,
+            max_iterations: 300,
+            tolerance: 1e-4,
+            seed: 0,
+        }
+    }
+    /// The k-means implementation ([`KMeansAlgorithm::Linfa`] unless set).
+    pub fn algorithm(mut self, algorithm: KMeansAlgorithm) -> Self {
+        self.algorithm = algorithm;
+        self
     }
     /// Restarts; the run with the lowest inertia is kept.
     pub fn n_runs(mut self, n_runs: usize) -> Self {
@@ -174,15 +223,13 @@ impl Anchors {
         space: AnchorSpace,
         params: &CheckedAnchorParams,
     ) -> Result<Self> {
-        let (_, norm) = descriptor.project_obs(obs)?;
-        match space {
-            AnchorSpace::Et => Self::fit(descriptor.project_future(fut, &norm)?.view(), params),
-            AnchorSpace::Euclidean => {
-                let coords = flatten(normalize(fut, &norm)?.view());
-                let centers = kmeans(coords.t(), params)?.reversed_axes();
-                Ok(Self { centers: descriptor.pred.project(centers.view())? })
-            }
-        }
+        let centers = kmeans(clustered_points(descriptor, obs, fut, space)?.view(), params)?.reversed_axes();
+        Ok(Self {
+            centers: match space {
+                AnchorSpace::Et => centers,
+                AnchorSpace::Euclidean => descriptor.pred.project(centers.view())?,
+            },
+        })
     }
 
     /// Anchors of both groups of an ET space, each from its own pedestrians.
@@ -196,10 +243,8 @@ impl Anchors {
         space: AnchorSpace,
         params: &CheckedAnchorParams,
     ) -> Result<SpaceAnchors> {
-        let mask = et.moving_mask(obs);
-        let group = |moving: bool| {
-            let rows: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] == moving).collect();
-            let (obs, fut) = (obs.select(Axis(0), &rows), fut.select(Axis(0), &rows));
+        let group = |moving| {
+            let (obs, fut) = group_trajectories(et, obs, fut, moving);
             Self::fit_group(et.group_of(moving), obs.view(), fut.view(), space, params)
         };
         Ok(SpaceAnchors { moving: group(true)?, stationary: group(false)? })
@@ -222,6 +267,56 @@ impl Anchors {
     }
 }
 
+/// The trajectories of one group (moving or stationary) of an ET space.
+///
+/// # Shapes
+/// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)` → `(N_group, T_obs, 2)`, `(N_group, T_pred, 2)`.
+fn group_trajectories(
+    et: &EtSpace,
+    obs: ArrayView3<f64>,
+    fut: ArrayView3<f64>,
+    moving: bool,
+) -> (ndarray::Array3<f64>, ndarray::Array3<f64>) {
+    let mask = et.moving_mask(obs);
+    let rows: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] == moving).collect();
+    (obs.select(Axis(0), &rows), fut.select(Axis(0), &rows))
+}
+
+/// The points one group's k-means clusters, one row per trajectory: the futures' ET coefficients
+/// ([`AnchorSpace::Et`]) or their flattened normalised coordinates ([`AnchorSpace::Euclidean`]).
+///
+/// # Shapes
+/// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)` → `(N, k)` or `(N, 2·T_pred)`.
+pub fn clustered_points(
+    descriptor: &EtDescriptor,
+    obs: ArrayView3<f64>,
+    fut: ArrayView3<f64>,
+    space: AnchorSpace,
+) -> Result<Array2<f64>> {
+    let (_, norm) = descriptor.project_obs(obs)?;
+    Ok(match space {
+        AnchorSpace::Et => descriptor.project_future(fut, &norm)?.reversed_axes(),
+        AnchorSpace::Euclidean => flatten(normalize(fut, &norm)?.view()).reversed_axes(),
+    })
+}
+
+/// [`clustered_points`] of both groups of an ET space: `(moving, stationary)`.
+///
+/// # Shapes
+/// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`.
+pub fn space_points(
+    et: &EtSpace,
+    obs: ArrayView3<f64>,
+    fut: ArrayView3<f64>,
+    space: AnchorSpace,
+) -> Result<(Array2<f64>, Array2<f64>)> {
+    let group = |moving| {
+        let (obs, fut) = group_trajectories(et, obs, fut, moving);
+        clustered_points(et.group_of(moving), obs.view(), fut.view(), space)
+    };
+    Ok((group(true)?, group(false)?))
+}
+
 /// k-means on the rows of `points`, returning the centres as rows.
 ///
 /// # Shapes
@@ -230,6 +325,9 @@ fn kmeans(points: ArrayView2<f64>, params: &CheckedAnchorParams) -> Result<Array
     let p = &params.0;
     if points.nrows() < p.n_anchors {
         return Err(Error::TooFewPoints { anchors: p.n_anchors, points: points.nrows() });
+    }
+    if p.algorithm == KMeansAlgorithm::Sklearn {
+        return Ok(lloyd::kmeans(points, p.n_anchors, p.n_runs, p.max_iterations, p.tolerance, p.seed));
     }
     // scikit-learn's tolerance is relative to the data's mean variance and compares the summed
     // *squared* shift; linfa compares the Euclidean norm of the shift against an absolute value.

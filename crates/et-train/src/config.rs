@@ -198,6 +198,10 @@ pub struct TrainConfig {
     /// reference sizes of `baseline`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub backbone: Option<et_registry::BackboneConfig>,
+    /// The anchors' k-means implementation (`"linfa"` or `"sklearn"`, `et_anchors::KMeansAlgorithm`);
+    /// unset is linfa's, with which every committed cell was fitted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kmeans: Option<et_anchors::KMeansAlgorithm>,
 }
 
 impl Default for TrainConfig {
@@ -232,6 +236,7 @@ impl Default for TrainConfig {
             data_dir: None,
             batching: None,
             backbone: None,
+            kmeans: None,
             patience: None,
         }
     }

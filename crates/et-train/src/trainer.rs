@@ -336,7 +336,9 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                 _ => {
                     let started = Instant::now();
                     let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
-                    let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
+                    let anchors = AnchorParams::new(config.num_samples)
+                        .seed(config.seed)
+                        .algorithm(config.kmeans.unwrap_or_default());
                     let (k, static_dist) = (config.k, config.static_dist());
                     let (state, how) = match &options.state_cache {
                         Some(dir) => {

@@ -110,3 +110,31 @@ fn the_normalised_frame_loss_equals_the_world_frame_loss() {
         }
     }
 }
+
+/// The config's `kmeans` picks the anchors' implementation: a 1-epoch run with `"sklearn"` stores
+/// the anchors that implementation fits on the same trajectories, which differ from linfa's.
+#[test]
+fn the_kmeans_key_selects_the_anchor_implementation() {
+    let config: TrainConfig = serde_json::from_value(serde_json::json!({
+        "dataset": "zara1", "num_epochs": 1, "seed": 7, "batch_size": 16, "kmeans": "sklearn"
+    }))
+    .expect("a valid config");
+    let err = serde_json::from_value::<TrainConfig>(serde_json::json!({"kmeans": "elkan"})).expect_err("unknown");
+    assert!(err.to_string().contains("linfa") && err.to_string().contains("sklearn"), "{err}");
+    let dir = tempfile::tempdir().expect("tempdir");
+    train(&config, dir.path(), &options(None)).expect("trains");
+    let text = std::fs::read_to_string(dir.path().join("latest/state.json")).expect("state written");
+    let record: Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(record["config"]["kmeans"], "sklearn");
+    let stored = et_train::et_state_from_json(&record["et_state"], dir.path()).expect("state");
+
+    let train_data = load_split(&config, Split::Train, Some(SCENES)).expect("train loads");
+    let val_data = load_split(&config, Split::Val, Some(SCENES)).expect("val loads");
+    let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
+    let fit = |algorithm| {
+        let params = et_anchors::AnchorParams::new(20).seed(7).algorithm(algorithm);
+        et_model::EtState::fit(obs.view(), fut.view(), 6, config.static_dist(), &params).expect("fits").anchors
+    };
+    assert_eq!(stored.anchors, fit(et_anchors::KMeansAlgorithm::Sklearn));
+    assert_ne!(stored.anchors, fit(et_anchors::KMeansAlgorithm::Linfa));
+}

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use et_anchors::KMeansAlgorithm;
 use et_train::{Batching, RunOptions, TrainConfig, train};
 use serde_json::{Value, json};
 
@@ -26,9 +27,20 @@ pub struct Args {
     /// Time both batching regimes, not only each backbone's reference one.
     #[arg(long)]
     both_regimes: bool,
+    /// The anchors' k-means implementation (`linfa`, the cells' so far, or `sklearn`); other than
+    /// linfa, the files are named `epochs-<dataset>-kmeans-<name>`.
+    #[arg(long, default_value = "linfa", value_parser = parse_kmeans)]
+    kmeans: KMeansAlgorithm,
     /// Where the table goes (`<out_dir>/bench/epochs-<dataset>.{md,json}`).
     #[arg(long, default_value = "results")]
     out_dir: PathBuf,
+}
+
+fn parse_kmeans(name: &str) -> Result<KMeansAlgorithm, String> {
+    KMeansAlgorithm::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = KMeansAlgorithm::ALL.iter().map(|a| a.name()).collect();
+        format!("unknown k-means implementation {name:?}; expected one of {}", names.join(", "))
+    })
 }
 
 /// The 1-, 5- and 15-minute load averages (Linux), or null.
@@ -52,6 +64,7 @@ pub fn run(args: &Args) -> Result<()> {
                 baseline: backbone.clone(),
                 num_epochs: 1,
                 batching: Some(batching),
+                kmeans: Some(args.kmeans),
                 ..TrainConfig::default()
             }
             .validated()?;
@@ -73,14 +86,15 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let mut md = format!(
-        "# One real epoch per backbone ({}, every training scene, 1 thread)\n\nProduced by `cargo xtask bench \
-         epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
+        "# One real epoch per backbone ({}, every training scene, 1 thread, {} k-means)\n\nProduced by `cargo xtask \
+         bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
          in the given regime; validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
          before and after each run.\n\n\
          | backbone | regime | steps | init (s) | epoch (s) | validation (s) | wall (s) | load before → after |\n\
          |---|---|---|---|---|---|---|---|\n",
-        args.dataset
+        args.dataset,
+        args.kmeans.name()
     );
     for r in &rows {
         let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
@@ -100,8 +114,12 @@ pub fn run(args: &Args) -> Result<()> {
     }
     println!("{md}");
     let dir = args.out_dir.join("bench");
-    let value = json!({"rows": rows, "dataset": args.dataset, "provenance": provenance(0.0, json!({}))});
-    let name = format!("epochs-{}", args.dataset);
+    let value = json!({"rows": rows, "dataset": args.dataset, "kmeans": args.kmeans,
+        "provenance": provenance(0.0, json!({}))});
+    let name = match args.kmeans {
+        KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
+        other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),
+    };
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())
 }
