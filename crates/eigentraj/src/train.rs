@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use anyhow::{Context, Result, bail};
 use et_data::{SequenceConfig, TIME_STEP_S, cut_sequences, read_rows};
 use et_metrics::PedMetrics;
-use et_train::{RunOptions, ScenePrediction, TrainConfig, load_trained, train};
+use et_train::{ProtocolMetrics, RunOptions, ScenePrediction, TrainConfig, load_trained, train};
 use serde_json::json;
 
 use crate::export::{SceneRecord, integer_id, write_metrics, write_predictions};
@@ -136,7 +136,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     let summary = train(&config, &args.dir, &options)?;
     let metric = match config.space {
         et_train::Space::Et => "validation min-FDE (m)",
-        et_train::Space::Euclidean => "validation NLL",
+        et_train::Space::Euclidean => et_train::euclidean_recipe(&config.baseline)?.val_label,
     };
     println!(
         "epochs {}{}  best {metric} {:.4} (epoch {})  {:.2} s per training epoch",
@@ -160,9 +160,13 @@ pub fn run_test(args: &TestArgs) -> Result<()> {
     let trained = load_trained(&args.checkpoint, args.device.get()?)?;
     let seed = args.sampling_seed.unwrap_or(trained.config.seed);
     let mut metrics = PedMetrics::default();
+    let mut protocol: Option<ProtocolMetrics> = None;
     let mut scenes = Vec::new();
-    for scene in trained.test_predictions(None, seed)? {
+    for mut scene in trained.test_predictions(None, seed)? {
         metrics.extend(scene.metrics()?);
+        if let Some(own) = scene.protocol.take() {
+            protocol.get_or_insert_with(ProtocolMetrics::default).extend(own);
+        }
         scenes.push(scene_record(scene)?);
     }
     let unit = trained.config.dataset().unit();
@@ -176,6 +180,11 @@ pub fn run_test(args: &TestArgs) -> Result<()> {
         metrics.len(),
         trained.config.num_samples
     );
+    if let Some(protocol) = &protocol {
+        // Table 2's PECNet† numbers follow the original protocol, not the best-of-S line above.
+        let (ade, fde) = protocol.mean();
+        println!("ADE {ade:.4} {unit}  FDE {fde:.4} {unit}  ({})", protocol.protocol);
+    }
     if let Some(out) = &args.metrics {
         write_metrics(out, &metrics, &scenes)?;
     }

@@ -111,3 +111,10 @@ impl Mlp {
         h
     }
 }
+
+/// The MLP untraced, on the last axis of any `(…, input)` tensor.
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.forward_traced(x, &mut None, "", "")
+    }
+}

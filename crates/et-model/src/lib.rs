@@ -82,11 +82,57 @@ impl EtState {
         static_dist: f64,
         anchor_params: &AnchorParams,
     ) -> Result<Self> {
+        Self::fit_in(obs, fut, k, static_dist, anchor_params, AnchorSpace::Et)
+    }
+
+    /// [`fit`](Self::fit) with the anchors clustered in the given space: Table 4's "Euclidean
+    /// anchor" clusters the normalised future coordinates and projects the centres.
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`.
+    pub fn fit_in(
+        obs: ArrayView3<f64>,
+        fut: ArrayView3<f64>,
+        k: usize,
+        static_dist: f64,
+        anchor_params: &AnchorParams,
+        anchor_space: AnchorSpace,
+    ) -> Result<Self> {
         let (obs, fut) = with_y_mirror(obs, fut);
         let space = EtSpace::fit(obs.view(), fut.view(), k, static_dist)?;
         let params = anchor_params.clone().check()?;
-        let anchors = Anchors::fit_space(&space, obs.view(), fut.view(), AnchorSpace::Et, &params)?;
+        let anchors = Anchors::fit_space(&space, obs.view(), fut.view(), anchor_space, &params)?;
         Ok(Self { space, anchors })
+    }
+
+    /// The S anchors of each pedestrian's group reconstructed in its frame, in world coordinates:
+    /// what the model predicts when the backbone's corrections are zero (Table 4's anchor rows,
+    /// "without any refinement"). Computed in float64 without libtorch.
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)` → `(S, N, T_pred, 2)`.
+    pub fn anchor_futures(&self, obs: ArrayView3<f64>) -> Result<Array4<f64>> {
+        let n = obs.shape()[0];
+        let mask = self.space.moving_mask(obs);
+        let t_pred = self.space.moving.pred.dim() / 2;
+        let mut out = Array4::zeros((self.samples(), n, t_pred, 2));
+        for moving in [true, false] {
+            let rows: Vec<usize> = (0..n).filter(|&i| mask[i] == moving).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let descriptor = self.space.group_of(moving);
+            let anchors = if moving { &self.anchors.moving } else { &self.anchors.stationary };
+            let (_, params) = descriptor.project_obs(obs.select(Axis(0), &rows).view())?;
+            for (s, anchor) in anchors.centers().columns().into_iter().enumerate() {
+                let coeffs = Array2::from_shape_fn((anchor.len(), rows.len()), |(j, _)| anchor[j]);
+                let paths = descriptor.reconstruct_future(coeffs.view(), &params)?;
+                for (j, &i) in rows.iter().enumerate() {
+                    out.slice_mut(ndarray::s![s, i, .., ..]).assign(&paths.index_axis(Axis(0), j));
+                }
+            }
+        }
+        Ok(out)
     }
 
     /// Rank k.

@@ -1,5 +1,6 @@
 //! PECNet (Mangalam et al., ECCV 2020) for EigenTrajectory: the ET-space bridge of the reference
-//! (§3.4), an [`et_backbone::Backbone`].
+//! (§3.4), an [`et_backbone::Backbone`], and the original model in coordinate space
+//! ([`EuclideanPecnet`], euclidean-baselines.md §3), built from the same blocks.
 //!
 //! Only PECNet's deterministic `predict` path runs: the past encoder reads the k observed ET
 //! coefficients, the destination encoder reads the batch-centred origin, three rounds of non-local
@@ -33,6 +34,15 @@
 //! assert_eq!(pecnet.forward(&input, true)?.size(), [6, 5, 20]);
 //! # Ok::<(), et_backbone::Error>(())
 //! ```
+
+mod error;
+mod euclidean;
+
+pub use error::{Error, Result};
+pub use euclidean::{
+    DATA_SCALE_ETH_UCY, DATA_SCALE_SDD, EuclideanPecnet, PecnetInput, PecnetLoss, PecnetTrainOutput, ProtocolErrors,
+    SIGMA, time_reversed,
+};
 
 use et_backbone::layers::{Mlp, Trace, record};
 use et_backbone::{Backbone, EtInput};
@@ -121,11 +131,8 @@ impl Default for PecnetConfig {
 pub struct EtPecnet {
     encoder_past: Mlp,
     encoder_dest: Mlp,
-    non_local_theta: Mlp,
-    non_local_phi: Mlp,
-    non_local_g: Mlp,
+    pooling: SocialPooling,
     predictor: Mlp,
-    nonlocal_pools: usize,
     k: i64,
     samples: i64,
 }
@@ -140,11 +147,8 @@ impl EtPecnet {
         Self {
             encoder_past: Mlp::new(path / "encoder_past", k, &c.enc_past_size, c.fdim),
             encoder_dest: Mlp::new(path / "encoder_dest", DEST_DIM, &c.enc_dest_size, c.fdim),
-            non_local_theta: Mlp::new(path / "non_local_theta", features, &c.non_local_theta_size, c.non_local_dim),
-            non_local_phi: Mlp::new(path / "non_local_phi", features, &c.non_local_phi_size, c.non_local_dim),
-            non_local_g: Mlp::new(path / "non_local_g", features, &c.non_local_g_size, features),
+            pooling: SocialPooling::new(path, c),
             predictor: Mlp::new(path / "predictor", features, &c.predictor_hidden_size, k * samples),
-            nonlocal_pools: c.nonlocal_pools,
             k,
             samples,
         }
@@ -193,30 +197,12 @@ impl EtPecnet {
 
         let past_features = self.encoder_past.forward_traced(&past, trace, "encoder_past", "");
         let dest_features = self.encoder_dest.forward_traced(&dest, trace, "encoder_dest", "");
-        let mut h = Tensor::cat(&[past_features, dest_features, dest], 1); // (N, 2·fdim + 2)
-        let mask = mask.to_kind(h.kind());
-        for round in 0..self.nonlocal_pools {
-            h = self.non_local_pooling(&h, &mask, trace, &format!("@{round}"));
-        }
+        let h = Tensor::cat(&[past_features, dest_features, dest], 1); // (N, 2·fdim + 2)
+        let h = self.pooling.forward_traced(&h, &mask.to_kind(h.kind()), trace);
         let raw = self.predictor.forward_traced(&h, trace, "predictor", ""); // (N, k·S)
         record(trace, || "raw_out".into(), &raw);
         // Column = coefficient · S + sample.
         Ok(raw.view([n, self.k, self.samples]).permute([1, 0, 2]))
-    }
-
-    /// One round of non-local social pooling: `h + normalize₁(softmax(θ(h) φ(h)ᵀ) ⊙ mask) · g(h)`.
-    ///
-    /// # Shapes
-    /// `h`: `(N, F)`, `mask`: `(N, N)` float → `(N, F)`.
-    fn non_local_pooling(&self, h: &Tensor, mask: &Tensor, trace: &mut Trace, suffix: &str) -> Tensor {
-        let theta = self.non_local_theta.forward_traced(h, trace, "non_local_theta", suffix);
-        let phi = self.non_local_phi.forward_traced(h, trace, "non_local_phi", suffix);
-        // Softmax over the whole batch, then the scene mask, then L1 row normalisation.
-        let weights = theta.matmul(&phi.tr()).softmax(-1, h.kind()) * mask;
-        let norm = weights.norm_scalaropt_dim(1, [1i64].as_slice(), true).clamp_min(NORMALIZE_EPS);
-        let weights = weights / norm;
-        let g = self.non_local_g.forward_traced(h, trace, "non_local_g", suffix);
-        weights.matmul(&g) + h
     }
 }
 
@@ -229,5 +215,52 @@ impl Backbone for EtPecnet {
     /// so `train` changes nothing.
     fn forward(&self, input: &EtInput, _train: bool) -> et_backbone::Result<Tensor> {
         self.run(input, &mut None)
+    }
+}
+
+/// PECNet's non-local social pooling, shared by the ET bridge and the original model: the θ, φ
+/// and g MLPs (official paths `non_local_theta`, `non_local_phi`, `non_local_g`), applied
+/// `nonlocal_pools` times with the same weights.
+#[derive(Debug)]
+pub(crate) struct SocialPooling {
+    theta: Mlp,
+    phi: Mlp,
+    g: Mlp,
+    rounds: usize,
+}
+
+impl SocialPooling {
+    /// The three MLPs on the `2·fdim + 2` features, in the order θ, φ, g.
+    pub(crate) fn new(path: &nn::Path, c: &PecnetConfig) -> Self {
+        let features = 2 * c.fdim + DEST_DIM;
+        Self {
+            theta: Mlp::new(path / "non_local_theta", features, &c.non_local_theta_size, c.non_local_dim),
+            phi: Mlp::new(path / "non_local_phi", features, &c.non_local_phi_size, c.non_local_dim),
+            g: Mlp::new(path / "non_local_g", features, &c.non_local_g_size, features),
+            rounds: c.nonlocal_pools,
+        }
+    }
+
+    /// Every round, each traced with the suffix `@<round>`.
+    ///
+    /// # Shapes
+    /// `h`: `(N, F)`, `mask`: `(N, N)` float → `(N, F)`.
+    pub(crate) fn forward_traced(&self, h: &Tensor, mask: &Tensor, trace: &mut Trace) -> Tensor {
+        (0..self.rounds).fold(h.shallow_clone(), |h, round| self.round(&h, mask, trace, &format!("@{round}")))
+    }
+
+    /// One round: `h + normalize₁(softmax(θ(h) φ(h)ᵀ) ⊙ mask) · g(h)`.
+    ///
+    /// # Shapes
+    /// `h`: `(N, F)`, `mask`: `(N, N)` float → `(N, F)`.
+    fn round(&self, h: &Tensor, mask: &Tensor, trace: &mut Trace, suffix: &str) -> Tensor {
+        let theta = self.theta.forward_traced(h, trace, "non_local_theta", suffix);
+        let phi = self.phi.forward_traced(h, trace, "non_local_phi", suffix);
+        // Softmax over the whole batch, then the scene mask, then L1 row normalisation.
+        let weights = theta.matmul(&phi.tr()).softmax(-1, h.kind()) * mask;
+        let norm = weights.norm_scalaropt_dim(1, [1i64].as_slice(), true).clamp_min(NORMALIZE_EPS);
+        let weights = weights / norm;
+        let g = self.g.forward_traced(h, trace, "non_local_g", suffix);
+        weights.matmul(&g) + h
     }
 }

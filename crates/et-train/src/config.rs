@@ -63,6 +63,21 @@ fn sgcn_euclidean_bound(c: &et_sgcn::SgcnConfig, t_obs: f64, t_pred: f64) -> f64
     attention + layer(t_obs, t_obs, 1.0) + 1.0 + masks + gcn + layer(h, h, 1.0) + tcns + layer(g, 5.0, 1.0)
 }
 
+/// Values of PECNet (the ET bridge or the original) whose past encoder reads `past` values and
+/// whose predictor emits `outputs`: its eight MLPs.
+fn pecnet_bound(c: &et_pecnet::PecnetConfig, past: f64, outputs: f64) -> f64 {
+    let (f, z, nl) = (c.fdim as f64, c.zdim as f64, c.non_local_dim as f64);
+    let features = 2.0 * f + 2.0;
+    mlp(past, &c.enc_past_size, f)
+        + mlp(2.0, &c.enc_dest_size, f)
+        + mlp(features, &c.non_local_theta_size, nl)
+        + mlp(features, &c.non_local_phi_size, nl)
+        + mlp(features, &c.non_local_g_size, features)
+        + mlp(features, &c.predictor_hidden_size, outputs)
+        + mlp(2.0 * f, &c.enc_latent_size, 2.0 * z)
+        + mlp(f + z, &c.dec_size, 2.0)
+}
+
 /// Values of an ET backbone for `k` coefficients (inputs `k + 2` rows) and `s` anchors.
 fn backbone_bound(sizes: &et_registry::BackboneConfig, k: f64, s: f64) -> f64 {
     use et_registry::BackboneConfig as B;
@@ -77,18 +92,7 @@ fn backbone_bound(sizes: &et_registry::BackboneConfig, k: f64, s: f64) -> f64 {
             let tcns = layer(t, k, 9.0) + (c.tcn_layers as f64 - 1.0).max(0.0) * layer(k, k, 9.0) + c.tcn_layers as f64;
             2.0 * attention + layer(t, t, 1.0) + 1.0 + masks + gcn + layer(h, h, 1.0) + tcns + layer(g, s, 1.0)
         }
-        B::Pecnet(c) => {
-            let (f, z, nl) = (c.fdim as f64, c.zdim as f64, c.non_local_dim as f64);
-            let features = 2.0 * f + 2.0;
-            mlp(k, &c.enc_past_size, f)
-                + mlp(2.0, &c.enc_dest_size, f)
-                + mlp(features, &c.non_local_theta_size, nl)
-                + mlp(features, &c.non_local_phi_size, nl)
-                + mlp(features, &c.non_local_g_size, features)
-                + mlp(features, &c.predictor_hidden_size, k * s)
-                + mlp(2.0 * f, &c.enc_latent_size, 2.0 * z)
-                + mlp(f + z, &c.dec_size, 2.0)
-        }
+        B::Pecnet(c) => pecnet_bound(c, k, k * s),
         B::Lbebm(c) => {
             let (f, z, nl, hidden) = (c.fdim as f64, c.zdim as f64, c.non_local_dim as f64, c.ebm_hidden_dim as f64);
             mlp(k, &c.enc_past_size, f)
@@ -158,7 +162,9 @@ pub struct TrainConfig {
     pub num_samples: usize,
     /// Backbone name, one of the registry's (`stgcnn`, `sgcn`, …).
     pub baseline: String,
-    /// Scenes per optimizer step (sequenced regime) or pedestrians per batch (collated).
+    /// Scenes per optimizer step (sequenced regime) or pedestrians per batch (collated); in
+    /// Euclidean space the recipe's (§0.4 scenes per group; PECNet: the least pedestrians per
+    /// batch of whole scenes).
     pub batch_size: usize,
     /// Epochs.
     pub num_epochs: usize,
@@ -366,7 +372,7 @@ impl TrainConfig {
     }
 
     /// An upper bound of the number of values the configured model allocates for its parameters
-    /// and buffers (the backbone in ET space, the original Social-STGCNN in Euclidean space), from
+    /// and buffers (the backbone in ET space, the original model in Euclidean space), from
     /// the sizes alone, before anything is allocated. [`validated`](Self::validated) refuses more
     /// than 2²⁷ (512 MiB of float32; the reference models hold a few million), so that a config or
     /// checkpoint with absurd sizes is an error rather than an allocation that aborts the process
@@ -378,6 +384,13 @@ impl TrainConfig {
             Space::Euclidean if self.baseline == "sgcn" => match self.backbone_config() {
                 et_registry::BackboneConfig::Sgcn(c) => {
                     sgcn_euclidean_bound(&c, self.obs_len as f64, self.pred_len as f64)
+                }
+                _ => f64::NAN,
+            },
+            // The flattened past in, the intermediate points out (euclidean-baselines.md §3.1).
+            Space::Euclidean if self.baseline == "pecnet" => match self.backbone_config() {
+                et_registry::BackboneConfig::Pecnet(c) => {
+                    pecnet_bound(&c, 2.0 * self.obs_len as f64, 2.0 * (self.pred_len as f64 - 1.0))
                 }
                 _ => f64::NAN,
             },

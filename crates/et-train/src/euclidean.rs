@@ -1,35 +1,104 @@
 //! The original baselines in coordinate space (Table 2's "Euclidean" columns;
-//! `shared/docs/euclidean-baselines.md` §0): observed displacements in, a bivariate Gaussian over
-//! every future displacement out, trained with the original's scene accumulation (§0.4) and
-//! tested best-of-20 on samples of those Gaussians (§0.2–0.3).
+//! `shared/docs/euclidean-baselines.md`), behind one trait, [`EuclideanModel`]: each model
+//! supplies its batching, its loss and the terms it logs, its validation metric and its test
+//! protocol, so that one training loop ([`EuclideanLearner`]) and one test path
+//! (`Trained::test`) serve them all.
 //!
-//! Every model is an [`EuclideanModel`] and comes with its [`EuclideanRecipe`]: the optimizer,
-//! learning rate, weight decay, schedule, epochs and clipping of its authors' training script, as
-//! data. [`EUCLIDEAN_RECIPES`] lists them; a config names one with `baseline` (the registry name)
-//! and `space: euclidean`, and the keys it leaves out take the recipe's values
+//! The trait's provided methods are the bivariate-Gaussian baselines' (Social-STGCNN, SGCN, §0):
+//! observed displacements in, a Gaussian over every future displacement out
+//! ([`EuclideanModel::forward`]), the original's scene accumulation (§0.4), the NLL, best-of-S
+//! samples of those Gaussians (§0.2–0.3). PECNet (§3, NPSN's "†" port) overrides them: batches of
+//! whole scenes of at least `batch_size` pedestrians, p = 0.5 time reversal, RCL + KLD + ADL, the
+//! §3.4 protocol ADE on validation, and S trajectories through S sampled destinations at test.
+//!
+//! Every model comes with its [`EuclideanRecipe`]: the optimizer, learning rate, weight decay,
+//! schedule, epochs, clipping and batch size of its authors' training script, as data.
+//! [`EUCLIDEAN_RECIPES`] lists them; a config names one with `baseline` (the registry name) and
+//! `space: euclidean`, and the keys it leaves out take the recipe's values
 //! ([`TrainConfig::from_json`], [`TrainConfig::euclidean`]).
+//!
+//! Random numbers: libtorch's global generator shuffles the scenes (seeded per epoch) and draws
+//! the test-time samples (seeded once per test pass, as for every model); what a model draws
+//! while training or validating (PECNet's ε, its augmentation coin, its validation z) comes from
+//! a generator of the learner's own, seeded by (seed, epoch), so that a resumed run draws what
+//! an uninterrupted one does and concurrent runs cannot disturb each other.
 
 use std::collections::BTreeMap;
 use std::fmt;
+use std::ops::Range;
 use std::path::Path;
 
-use et_data::{Scene, SplitData};
+use et_data::{Dataset, Scene, SplitData, collated_batches};
+use et_pecnet::EuclideanPecnet;
 use et_sgcn::EuclideanSgcn;
 use et_stgcnn::EuclideanStgcnn;
 use indicatif::ProgressBar;
+use rand::{Rng, RngCore, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_xoshiro::Xoshiro256PlusPlus;
 use serde_json::Value;
 use tch::nn::{self, VarStore};
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::config::{Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::optim::{Adam, Optimizer, Sgd};
 use crate::trainer::{EpochLoss, Learner, LossMeans, epoch_permutation, load_resumable, restart, seeded};
 
-/// A Euclidean baseline: the Gaussian parameters of a scene's future displacements from its
-/// observed ones.
+/// The loss of one optimizer step and its terms.
+pub struct BatchLoss {
+    /// What is back-propagated.
+    pub total: Tensor,
+    /// Its terms by name (`nll`; PECNet's `rcl`, `kld`, `adl`), scalars; the epoch history logs
+    /// their means per step.
+    pub terms: Vec<(&'static str, Tensor)>,
+}
+
+/// What a model forecasts for one scene at test time.
+pub struct Forecast {
+    /// S futures of every pedestrian, in world coordinates.
+    ///
+    /// # Shapes
+    /// `(S, N, T_pred, 2)`
+    pub futures: Tensor,
+    /// The errors of the model's own test protocol, where it has one and the scene has its future.
+    pub protocol: Option<ProtocolMetrics>,
+}
+
+/// A model's own test protocol, per pedestrian, beside the project's best-of-S metrics (PECNet:
+/// §3.4, which ADE/FDE Table 2's PECNet† column reports).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ProtocolMetrics {
+    /// Which protocol, in words.
+    pub protocol: &'static str,
+    /// ADE per pedestrian, in the data's unit.
+    pub ade: Vec<f64>,
+    /// FDE per pedestrian, in the data's unit.
+    pub fde: Vec<f64>,
+}
+
+impl ProtocolMetrics {
+    /// Appends another scene's pedestrians.
+    pub fn extend(&mut self, other: ProtocolMetrics) {
+        self.protocol = other.protocol;
+        self.ade.extend(other.ade);
+        self.fde.extend(other.fde);
+    }
+
+    /// Mean ADE and FDE over the pedestrians (NaN for none).
+    pub fn mean(&self) -> (f64, f64) {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        (mean(&self.ade), mean(&self.fde))
+    }
+}
+
+/// A Euclidean baseline, as the training loop and the test path see it. The provided methods are
+/// the bivariate-Gaussian baselines' (§0), built on [`forward`](Self::forward); a model with
+/// another head overrides [`train_batches`](Self::train_batches),
+/// [`batch_loss`](Self::batch_loss), [`validate`](Self::validate) and
+/// [`forecast`](Self::forecast) (PECNet).
 pub trait EuclideanModel {
-    /// Its registry name (`stgcnn`, `sgcn`).
+    /// Its registry name (`stgcnn`, `sgcn`, `pecnet`).
     fn name(&self) -> &'static str;
 
     /// What the model derives from a scene's observed displacements alone, without its weights,
@@ -46,11 +115,59 @@ pub trait EuclideanModel {
 
     /// Raw `(μx, μy, log σx, log σy, atanh ρ)` of every future displacement (§0.2), for
     /// `et_loss::bivariate_nll` and [`sample_paths`]. `train` selects the training behaviour
-    /// (batch statistics, dropout).
+    /// (batch statistics, dropout). The default is an error: the model has no such head.
     ///
     /// # Shapes
     /// `scene.rel_obs()`: `(T_obs, N, 2)` → `(T_pred, N, 5)`.
-    fn forward(&self, scene: &EuclideanScene, train: bool) -> Result<Tensor>;
+    fn forward(&self, scene: &EuclideanScene, train: bool) -> Result<Tensor> {
+        let _ = (scene, train);
+        Err(Error::Config(format!("the Euclidean {} has no bivariate-Gaussian head", self.name())))
+    }
+
+    /// The batches of one training epoch, as indices into `scenes`, from the epoch's shuffled
+    /// `order`; each gives at most one optimizer step. The default is the §0.4 accumulation's
+    /// groups ([`accumulation_groups`] of `config.batch_size` scenes).
+    fn train_batches(&self, scenes: &[EuclideanScene], order: &[usize], config: &TrainConfig) -> Vec<Vec<usize>> {
+        let _ = scenes;
+        accumulation_groups(order.len(), config.batch_size).map(|group| order[group].to_vec()).collect()
+    }
+
+    /// The loss of one training batch and its named terms; `None` when the batch takes no step.
+    /// `rng` is the epoch's generator for what the model draws. The default is the §0.4 group
+    /// ([`gaussian_group_loss`]) with its one term, `nll`.
+    fn batch_loss(
+        &self,
+        batch: &[&EuclideanScene],
+        config: &TrainConfig,
+        rng: &mut dyn RngCore,
+    ) -> Result<Option<BatchLoss>> {
+        let _ = rng;
+        let group = gaussian_group_loss(self, batch, config.batch_size, true)?;
+        Ok(group.map(|nll| BatchLoss { terms: vec![("nll", nll.shallow_clone())], total: nll }))
+    }
+
+    /// The selection metric on the validation scenes, in order (lower is better; the learner
+    /// runs it without gradients). The default is the original's: the §0.4 groups' mean NLLs,
+    /// summed and divided by the number of scenes.
+    fn validate(&self, scenes: &[EuclideanScene], config: &TrainConfig, rng: &mut dyn RngCore) -> Result<f64> {
+        let _ = rng;
+        let scenes: Vec<&EuclideanScene> = scenes.iter().collect();
+        let (mean, groups) = euclidean_accumulate(self, config.batch_size, &scenes, false, |_| {})?;
+        Ok(mean * groups as f64 / scenes.len().max(1) as f64)
+    }
+
+    /// `samples` futures of every pedestrian of a scene in world coordinates, drawn from
+    /// libtorch's global generator, and the model's own protocol where it has one (the test path
+    /// runs it without gradients). The default samples the Gaussians ([`sample_paths`]) and has no
+    /// protocol of its own.
+    ///
+    /// # Shapes
+    /// `scene.obs()`: `(N, T_obs, 2)` → `futures` `(S, N, T_pred, 2)`.
+    fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
+        let params = self.forward(scene, false)?;
+        let last = scene.obs.select(1, scene.obs.size()[1] - 1);
+        Ok(Forecast { futures: sample_paths(&params, &last, samples), protocol: None })
+    }
 }
 
 impl EuclideanModel for EuclideanStgcnn {
@@ -81,6 +198,125 @@ impl EuclideanModel for EuclideanSgcn {
     }
 }
 
+/// The least pedestrians per validation batch of the fixed PECNet (`test_b_size`, §3.5).
+pub const PECNET_VAL_PEDS: usize = 4096;
+
+/// What [`ProtocolMetrics::protocol`] says of PECNet's.
+const PECNET_PROTOCOL: &str = "PECNet protocol, what Table 2's PECNet† reports (§3.4: ADE of the one trajectory \
+     through the destination closest to the true endpoint, FDE = that destination's distance)";
+
+/// The fixed PECNet (§3.5): batches of whole shuffled scenes of at least `batch_size` pedestrians
+/// (the last, shorter one kept), each time-reversed with probability ½, one Adam step on
+/// RCL + KLD + ADL; validation is the §3.4 protocol ADE over batches of at least
+/// [`PECNET_VAL_PEDS`] pedestrians with `num_samples` destinations; at test, one trajectory per
+/// sampled destination (one `predict` each) and the §3.4 protocol beside them.
+impl EuclideanModel for EuclideanPecnet {
+    fn name(&self) -> &'static str {
+        "pecnet"
+    }
+
+    fn train_batches(&self, scenes: &[EuclideanScene], order: &[usize], config: &TrainConfig) -> Vec<Vec<usize>> {
+        collated_batches(&peds_per_scene(scenes), order, config.batch_size, true)
+    }
+
+    fn batch_loss(
+        &self,
+        batch: &[&EuclideanScene],
+        _config: &TrainConfig,
+        rng: &mut dyn RngCore,
+    ) -> Result<Option<BatchLoss>> {
+        let (obs, fut, sizes) = stack_scenes(batch)?;
+        // NPSN: `if torch.rand(1) > 0.5`, the whole batch at once.
+        let (obs, fut) = if rng.gen_bool(0.5) { et_pecnet::time_reversed(&obs, &fut) } else { (obs, fut) };
+        let input = pecnet(self.input(&obs, Some(&fut), &sizes))?;
+        let eps = standard_normal(rng, &[input.num_peds(), self.zdim()], obs.device());
+        let loss = pecnet(self.forward_train(&input, &eps).and_then(|out| self.loss(&input, &out)))?;
+        Ok(Some(BatchLoss { total: loss.total, terms: vec![("rcl", loss.rcl), ("kld", loss.kld), ("adl", loss.adl)] }))
+    }
+
+    fn validate(&self, scenes: &[EuclideanScene], config: &TrainConfig, rng: &mut dyn RngCore) -> Result<f64> {
+        let in_order: Vec<usize> = (0..scenes.len()).collect();
+        let (mut sum, mut peds) = (0.0, 0i64);
+        for batch in collated_batches(&peds_per_scene(scenes), &in_order, PECNET_VAL_PEDS, true) {
+            let batch: Vec<&EuclideanScene> = batch.iter().map(|&i| &scenes[i]).collect();
+            let (obs, fut, sizes) = stack_scenes(&batch)?;
+            let input = pecnet(self.input(&obs, Some(&fut), &sizes))?;
+            let z = standard_normal(rng, &[config.num_samples as i64, input.num_peds(), self.zdim()], obs.device());
+            let errors = pecnet(self.destinations(&input, &z).and_then(|d| self.protocol(&input, &d)))?;
+            sum += errors.ade.sum(Kind::Double).double_value(&[]);
+            peds += input.num_peds();
+        }
+        Ok(sum / peds.max(1) as f64)
+    }
+
+    fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
+        let n = scene.num_peds() as i64;
+        let input = pecnet(self.input(&scene.obs, scene.fut.as_ref(), &[n]))?;
+        let z = Tensor::randn([samples, n, self.zdim()], (Kind::Float, scene.obs.device()));
+        let destinations = pecnet(self.destinations(&input, &z))?;
+        let futures = self.to_world(&input, &pecnet(self.trajectories(&input, &destinations))?);
+        let protocol = match &scene.fut {
+            Some(_) => {
+                let errors = pecnet(self.protocol(&input, &destinations))?;
+                let values = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double)).map_err(Error::Torch);
+                Some(ProtocolMetrics {
+                    protocol: PECNET_PROTOCOL,
+                    ade: values(&errors.ade)?,
+                    fde: values(&errors.fde)?,
+                })
+            }
+            None => None,
+        };
+        Ok(Forecast { futures, protocol })
+    }
+}
+
+/// The PECNet error as this crate's.
+fn pecnet<T>(result: et_pecnet::Result<T>) -> Result<T> {
+    result.map_err(|e| match e {
+        et_pecnet::Error::Config(message) => Error::Config(message),
+        et_pecnet::Error::Shape(e) => Error::Model(e.into()),
+        et_pecnet::Error::NoFuture(_) => Error::Model(et_model::Error::NoFutures),
+    })
+}
+
+/// Pedestrians per scene.
+fn peds_per_scene(scenes: &[EuclideanScene]) -> Vec<usize> {
+    scenes.iter().map(EuclideanScene::num_peds).collect()
+}
+
+/// The absolute positions of a batch of whole scenes, concatenated, and its scene sizes.
+///
+/// # Errors
+/// [`et_model::Error::NoFutures`] for a scene without its future.
+///
+/// # Shapes
+/// → `(N, T_obs, 2)`, `(N, T_pred, 2)`, sizes summing to N.
+fn stack_scenes(batch: &[&EuclideanScene]) -> Result<(Tensor, Tensor, Vec<i64>)> {
+    let futures: Vec<&Tensor> =
+        batch.iter().map(|s| s.fut.as_ref().ok_or(Error::Model(et_model::Error::NoFutures))).collect::<Result<_>>()?;
+    let observed: Vec<&Tensor> = batch.iter().map(|s| &s.obs).collect();
+    let sizes = batch.iter().map(|s| s.num_peds() as i64).collect();
+    Ok((Tensor::cat(&observed, 0), Tensor::cat(&futures, 0), sizes))
+}
+
+/// Standard normal draws of `rng`, float32, in row-major order of `shape`.
+fn standard_normal(rng: &mut dyn RngCore, shape: &[i64], device: Device) -> Tensor {
+    let count = shape.iter().product::<i64>().max(0) as usize;
+    let values: Vec<f32> = (0..count).map(|_| rng.sample(StandardNormal)).collect();
+    Tensor::from_slice(&values).view(shape).to_device(device)
+}
+
+/// The generator of what a model draws in one training epoch (`stream` = the epoch) or in
+/// validation ([`VALIDATION_STREAM`]), from the run's seed.
+fn noise_rng(seed: u64, stream: u64) -> Xoshiro256PlusPlus {
+    Xoshiro256PlusPlus::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(stream))
+}
+
+/// The stream of validation: the same draws at every epoch, so the metric is a function of the
+/// weights alone.
+const VALIDATION_STREAM: u64 = u64::MAX;
+
 /// The optimizer of a recipe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OptimizerKind {
@@ -108,6 +344,8 @@ pub enum Schedule {
         /// Factor.
         gamma: f64,
     },
+    /// No schedule: the configured `lr` throughout (`lr_schd: false`).
+    Constant,
 }
 
 /// How the authors train one Euclidean baseline, and how to build it.
@@ -128,10 +366,16 @@ pub struct EuclideanRecipe {
     pub num_epochs: usize,
     /// Global gradient-norm clip, after the accumulated backward.
     pub clip_grad: Option<f64>,
-    /// Scenes per optimizer step of the §0.4 accumulation (127 of every 128 scene losses, ÷ 128).
+    /// The config's `batch_size`: scenes per optimizer step of the §0.4 accumulation (127 of
+    /// every 128 scene losses, ÷ 128) for the Gaussian baselines, the least pedestrians per batch
+    /// of whole scenes for PECNet.
     pub batch_size: usize,
+    /// The run record's name of the validation metric ([`EuclideanModel::validate`]).
+    pub val_metric: &'static str,
+    /// The validation metric in words, for logs.
+    pub val_label: &'static str,
     /// The network under `path`, for a validated config (windows and sizes).
-    build: fn(&nn::Path, &TrainConfig) -> Box<dyn EuclideanModel>,
+    build: fn(&nn::Path, &TrainConfig) -> Result<Box<dyn EuclideanModel>>,
 }
 
 impl fmt::Debug for EuclideanRecipe {
@@ -146,24 +390,45 @@ impl fmt::Debug for EuclideanRecipe {
             .field("num_epochs", &self.num_epochs)
             .field("clip_grad", &self.clip_grad)
             .field("batch_size", &self.batch_size)
+            .field("val_metric", &self.val_metric)
             .finish_non_exhaustive()
     }
 }
 
-fn build_stgcnn(path: &nn::Path, config: &TrainConfig) -> Box<dyn EuclideanModel> {
-    Box::new(EuclideanStgcnn::new(path, config.obs_len as i64, config.pred_len as i64))
+fn build_stgcnn(path: &nn::Path, config: &TrainConfig) -> Result<Box<dyn EuclideanModel>> {
+    Ok(Box::new(EuclideanStgcnn::new(path, config.obs_len as i64, config.pred_len as i64)))
 }
 
-fn build_sgcn(path: &nn::Path, config: &TrainConfig) -> Box<dyn EuclideanModel> {
+fn build_sgcn(path: &nn::Path, config: &TrainConfig) -> Result<Box<dyn EuclideanModel>> {
     let sizes = match config.backbone_config() {
         et_registry::BackboneConfig::Sgcn(sizes) => sizes,
-        other => unreachable!("validated: sgcn sizes, not {}", other.name()),
+        other => return Err(Error::Config(format!("sgcn needs sgcn sizes, not {}", other.name()))),
     };
-    Box::new(EuclideanSgcn::new(path, config.obs_len as i64, config.pred_len as i64, &sizes))
+    Ok(Box::new(EuclideanSgcn::new(path, config.obs_len as i64, config.pred_len as i64, &sizes)))
+}
+
+fn build_pecnet(path: &nn::Path, config: &TrainConfig) -> Result<Box<dyn EuclideanModel>> {
+    let sizes = match config.backbone_config() {
+        et_registry::BackboneConfig::Pecnet(sizes) => sizes,
+        other => return Err(Error::Config(format!("pecnet needs pecnet sizes, not {}", other.name()))),
+    };
+    let (obs_len, pred_len) = (config.obs_len as i64, config.pred_len as i64);
+    Ok(Box::new(pecnet(EuclideanPecnet::new(path, obs_len, pred_len, &sizes, pecnet_data_scale(config.dataset())))?))
+}
+
+/// PECNet's `data_scale` on a dataset: NPSN's 170 on ETH/UCY (metres); on the pixel datasets
+/// the original's SDD value, 1.86 (GCS, in pixels like SDD, was never run by PECNet's authors).
+pub fn pecnet_data_scale(dataset: Dataset) -> f64 {
+    match dataset {
+        Dataset::Sdd | Dataset::Gcs => et_pecnet::DATA_SCALE_SDD,
+        Dataset::Eth | Dataset::Hotel | Dataset::Univ | Dataset::Zara1 | Dataset::Zara2 => {
+            et_pecnet::DATA_SCALE_ETH_UCY
+        }
+    }
 }
 
 /// The Euclidean baselines there are, by registry name.
-pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 2] = [
+pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 3] = [
     EuclideanRecipe {
         name: "stgcnn",
         source: "euclidean-baselines.md §1.3 (Social-STGCNN train.sh / args.pkl)",
@@ -174,6 +439,8 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 2] = [
         num_epochs: 250,
         clip_grad: None,
         batch_size: 128,
+        val_metric: "nll",
+        val_label: "val NLL",
         build: build_stgcnn,
     },
     EuclideanRecipe {
@@ -186,7 +453,23 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 2] = [
         num_epochs: 300,
         clip_grad: Some(10.0),
         batch_size: 128,
+        val_metric: "nll",
+        val_label: "val NLL",
         build: build_sgcn,
+    },
+    EuclideanRecipe {
+        name: "pecnet",
+        source: "euclidean-baselines.md §3.3 and §3.5 (NPSN's train_pecnet_ethucy.py, optimal_ethucy.yaml)",
+        optimizer: OptimizerKind::Adam,
+        lr: 3e-4,
+        weight_decay: 0.0,
+        schedule: Schedule::Constant,
+        num_epochs: 650,
+        clip_grad: None,
+        batch_size: 512,
+        val_metric: "pecnet_ade",
+        val_label: "val ADE (PECNet protocol)",
+        build: build_pecnet,
     },
 ];
 
@@ -205,9 +488,12 @@ impl EuclideanRecipe {
     /// The recipe as a config on `dataset` (seed 0, the default windows and samples).
     pub fn config(&self, dataset: &str) -> TrainConfig {
         let defaults = TrainConfig::default();
-        let (lr_schd_step, lr_schd_gamma, lr_milestones) = match self.schedule {
-            Schedule::Step { step, gamma } => (step, gamma, None),
-            Schedule::MultiStep { milestones, gamma } => (defaults.lr_schd_step, gamma, Some(milestones.to_vec())),
+        let (lr_schd, lr_schd_step, lr_schd_gamma, lr_milestones) = match self.schedule {
+            Schedule::Step { step, gamma } => (true, step, gamma, None),
+            Schedule::MultiStep { milestones, gamma } => {
+                (true, defaults.lr_schd_step, gamma, Some(milestones.to_vec()))
+            }
+            Schedule::Constant => (false, defaults.lr_schd_step, defaults.lr_schd_gamma, None),
         };
         TrainConfig {
             dataset: dataset.into(),
@@ -218,7 +504,7 @@ impl EuclideanRecipe {
             weight_decay: self.weight_decay,
             clip_grad: self.clip_grad,
             batch_size: self.batch_size,
-            lr_schd: true,
+            lr_schd,
             lr_schd_step,
             lr_schd_gamma,
             lr_milestones,
@@ -237,14 +523,17 @@ impl EuclideanRecipe {
 
     /// The network of a validated `config`, its weights in `vars` initialised from the config's
     /// seed (under the process-wide generator lock, as `build_model` does).
-    pub fn build(&self, config: &TrainConfig, vars: &VarStore) -> Box<dyn EuclideanModel> {
+    ///
+    /// # Errors
+    /// [`Error::Config`] for sizes or windows the model cannot be built with.
+    pub fn build(&self, config: &TrainConfig, vars: &VarStore) -> Result<Box<dyn EuclideanModel>> {
         seeded(config.seed as i64, || (self.build)(&vars.root(), config))
     }
 }
 
 /// The Euclidean baseline a validated config names ([`EuclideanRecipe::build`]).
 pub fn build_euclidean(config: &TrainConfig, vars: &VarStore) -> Result<Box<dyn EuclideanModel>> {
-    Ok(recipe(&config.baseline)?.build(config, vars))
+    recipe(&config.baseline)?.build(config, vars)
 }
 
 /// The shared sampler (§0.2): `samples` independent draws of every displacement from libtorch's
@@ -256,9 +545,13 @@ pub fn sample_paths(params: &Tensor, last_obs: &Tensor, samples: i64) -> Tensor 
     EuclideanStgcnn::sample_paths(params, last_obs, samples)
 }
 
-/// One scene in the Euclidean baselines' terms: displacements, and what the model derives from
-/// them ([`EuclideanModel::scene_graph`]).
+/// One scene in the Euclidean baselines' terms: positions, displacements, and what the model
+/// derives from them ([`EuclideanModel::scene_graph`]), float32 on the model's device.
 pub struct EuclideanScene {
+    /// `(N, T_obs, 2)`, absolute.
+    obs: Tensor,
+    /// `(N, T_pred, 2)`, absolute, unless the scene is an observation alone.
+    fut: Option<Tensor>,
     /// `(T_obs, N, 2)`; the first observed displacement is 0, as in the original loader.
     rel_obs: Tensor,
     /// The model's per-scene input, e.g. `(T_obs, N, N)` for Social-STGCNN.
@@ -270,20 +563,45 @@ pub struct EuclideanScene {
 impl EuclideanScene {
     /// Converts a scene with its future for `model` (once; reused every epoch).
     pub fn new(scene: &Scene, model: &dyn EuclideanModel, device: Device) -> Self {
-        let (rel_obs, rel_fut) = displacements(scene.obs.view(), Some(scene.fut.view()));
-        Self::of(rel_obs, rel_fut, model, device)
+        Self::of_positions(scene.obs.view(), Some(scene.fut.view()), model, device)
     }
 
-    /// An observation alone (`(N, T_obs, 2)` positions), to predict from.
-    pub fn observed(obs: ndarray::ArrayView3<f64>, model: &dyn EuclideanModel, device: Device) -> Self {
-        let (rel_obs, _) = displacements(obs, None);
-        Self::of(rel_obs, None, model, device)
-    }
-
-    fn of(rel_obs: Tensor, rel_fut: Option<Tensor>, model: &dyn EuclideanModel, device: Device) -> Self {
+    /// An observation and, where known, its future (absolute positions): `fut = None` is an
+    /// observation alone, to predict from.
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`.
+    pub fn of_positions(
+        obs: ndarray::ArrayView3<f64>,
+        fut: Option<ndarray::ArrayView3<f64>>,
+        model: &dyn EuclideanModel,
+        device: Device,
+    ) -> Self {
+        let (rel_obs, rel_fut) = displacements(obs, fut);
         let rel_obs = rel_obs.to_device(device);
         let graph = model.scene_graph(&rel_obs);
-        Self { rel_obs, graph, rel_fut: rel_fut.map(|f| f.to_device(device)) }
+        Self {
+            obs: positions(obs).to_device(device),
+            fut: fut.map(|f| positions(f).to_device(device)),
+            rel_obs,
+            graph,
+            rel_fut: rel_fut.map(|f| f.to_device(device)),
+        }
+    }
+
+    /// Pedestrians.
+    pub fn num_peds(&self) -> usize {
+        self.obs.size()[0] as usize
+    }
+
+    /// Observed positions, `(N, T_obs, 2)`.
+    pub fn obs(&self) -> &Tensor {
+        &self.obs
+    }
+
+    /// Future positions, `(N, T_pred, 2)`, unless the scene is an observation alone.
+    pub fn fut(&self) -> Option<&Tensor> {
+        self.fut.as_ref()
     }
 
     /// Observed displacements, `(T_obs, N, 2)`.
@@ -300,6 +618,16 @@ impl EuclideanScene {
     pub fn rel_fut(&self) -> Option<&Tensor> {
         self.rel_fut.as_ref()
     }
+}
+
+/// Positions as a float32 tensor of the same shape.
+///
+/// # Shapes
+/// `(N, T, 2)` → `(N, T, 2)`.
+fn positions(points: ndarray::ArrayView3<f64>) -> Tensor {
+    let (n, t, d) = points.dim();
+    let values: Vec<f32> = points.iter().map(|&v| v as f32).collect();
+    Tensor::from_slice(&values).view([n as i64, t as i64, d as i64])
 }
 
 /// Displacements `p_t − p_{t−1}` over the window, `rel_0 = 0`, as `(T, N, 2)` tensors.
@@ -322,44 +650,72 @@ fn displacements(obs: ndarray::ArrayView3<f64>, fut: Option<ndarray::ArrayView3<
     (rel_obs, rel_fut)
 }
 
-/// The original's scene accumulation (euclidean-baselines.md §0.4): with a 1-based counter b, scene
-/// b's loss is added unless b is a multiple of `batch` or the last scene; at those scenes the
-/// sum / `batch` is one group (so each step sees 127 of 128 scene losses), handed to `step`.
-/// Returns the mean group loss and the number of groups.
+/// The groups of the original's scene accumulation (euclidean-baselines.md §0.4) over `n`
+/// scenes, as positions in the walk: with a 1-based counter b, a group closes at every multiple of
+/// `batch` and at the last scene, and its closing scene is forwarded but not counted
+/// ([`gaussian_group_loss`]).
+pub fn accumulation_groups(n: usize, batch: usize) -> impl Iterator<Item = Range<usize>> {
+    let batch = batch.max(1);
+    (0..n.div_ceil(batch)).map(move |g| g * batch..((g + 1) * batch).min(n))
+}
+
+/// The loss of one §0.4 group: every scene is forwarded (`train` selects the training behaviour)
+/// and scored by the bivariate NLL, the sum over all but the closing (last) scene is divided by
+/// `batch` (so a step sees 127 of 128 scene losses); `None` for a group of one scene, which takes
+/// no step.
 ///
 /// # Errors
 /// The model's forward error, or [`et_model::Error::NoFutures`] for a scene without its future.
-pub fn euclidean_accumulate(
-    model: &dyn EuclideanModel,
+pub fn gaussian_group_loss<M: EuclideanModel + ?Sized>(
+    model: &M,
+    group: &[&EuclideanScene],
+    batch: usize,
+    train: bool,
+) -> Result<Option<Tensor>> {
+    let mut sum: Option<Tensor> = None;
+    for (i, scene) in group.iter().enumerate() {
+        let params = model.forward(scene, train)?;
+        let rel_fut = scene.rel_fut.as_ref().ok_or(Error::Model(et_model::Error::NoFutures))?;
+        let loss = et_loss::bivariate_nll(&params, rel_fut);
+        if i + 1 != group.len() {
+            sum = Some(match sum.take() {
+                Some(s) => s + loss,
+                None => loss,
+            });
+        }
+    }
+    Ok(sum.map(|s| s / batch as f64))
+}
+
+/// The original's scene accumulation (euclidean-baselines.md §0.4) over `scenes` in order: each
+/// [`accumulation_groups`] group's [`gaussian_group_loss`] is handed to `step`. Returns the mean
+/// group loss and the number of groups.
+///
+/// # Errors
+/// The model's forward error, or [`et_model::Error::NoFutures`] for a scene without its future.
+pub fn euclidean_accumulate<M: EuclideanModel + ?Sized>(
+    model: &M,
     batch: usize,
     scenes: &[&EuclideanScene],
     train: bool,
     mut step: impl FnMut(Tensor),
 ) -> Result<(f64, usize)> {
-    let mut sum: Option<Tensor> = None;
     let (mut total, mut groups) = (0.0, 0usize);
-    for (b, scene) in scenes.iter().enumerate().map(|(b, s)| (b + 1, s)) {
-        let params = model.forward(scene, train)?;
-        let rel_fut = scene.rel_fut.as_ref().ok_or(Error::Model(et_model::Error::NoFutures))?;
-        let loss = et_loss::bivariate_nll(&params, rel_fut);
-        if b % batch != 0 && b != scenes.len() {
-            sum = Some(match sum.take() {
-                Some(s) => s + loss,
-                None => loss,
-            });
-        } else if let Some(s) = sum.take() {
-            let group = s / batch as f64;
-            total += group.double_value(&[]);
+    for group in accumulation_groups(scenes.len(), batch) {
+        if let Some(loss) = gaussian_group_loss(model, &scenes[group], batch, train)? {
+            total += loss.double_value(&[]);
             groups += 1;
-            step(group);
+            step(loss);
         }
     }
     Ok((total / groups.max(1) as f64, groups))
 }
 
-/// A Euclidean baseline with its scenes and its recipe's optimizer, as the epoch loop sees it.
+/// A Euclidean baseline with its scenes and its recipe's optimizer: the one training loop of
+/// every Euclidean model.
 pub(crate) struct EuclideanLearner {
     model: Box<dyn EuclideanModel>,
+    recipe: &'static EuclideanRecipe,
     vars: VarStore,
     optimizer: Box<dyn Optimizer>,
     config: TrainConfig,
@@ -378,7 +734,7 @@ impl EuclideanLearner {
         val: &SplitData,
     ) -> Result<Self> {
         let recipe = recipe(&config.baseline)?;
-        let model = recipe.build(config, &vars);
+        let model = recipe.build(config, &vars)?;
         let mut optimizer = recipe.optimizer(&vars, config);
         if let Some(snapshot) = resumed {
             load_resumable(snapshot, &mut vars, optimizer.as_mut())?;
@@ -387,38 +743,48 @@ impl EuclideanLearner {
         let scenes =
             |data: &SplitData| data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect();
         let (train, val) = (scenes(train), scenes(val));
-        Ok(Self { model, vars, optimizer, config: config.clone(), train, val })
+        Ok(Self { model, recipe, vars, optimizer, config: config.clone(), train, val })
+    }
+
+    /// The run record's name of its validation metric ([`EuclideanRecipe::val_metric`]).
+    pub(crate) fn val_metric(&self) -> &'static str {
+        self.recipe.val_metric
     }
 }
 
 impl Learner for EuclideanLearner {
+    /// The model's batches of the epoch's shuffle, one step each on the model's loss; the total
+    /// and every term are logged as means per step.
     fn train_epoch(&mut self, epoch: usize, lr: f64, progress: &ProgressBar) -> Result<EpochLoss> {
         let order = epoch_permutation(self.config.seed, epoch, self.train.len());
-        let scenes: Vec<&EuclideanScene> = order.into_iter().map(|i| &self.train[i]).collect();
-        let (optimizer, clip) = (&mut self.optimizer, self.config.clip_grad);
-        // Counted per optimizer step: the forwards happen inside the accumulation.
-        restart(progress, scenes.len().div_ceil(self.config.batch_size));
-        let (mean, steps) =
-            euclidean_accumulate(self.model.as_ref(), self.config.batch_size, &scenes, true, |group| {
-                progress.inc(1);
-                optimizer.zero_grad();
-                group.backward();
-                if let Some(max_norm) = clip {
-                    optimizer.clip_grad_norm(max_norm);
-                }
-                optimizer.step(lr);
-            })?;
-        Ok(EpochLoss { means: LossMeans { total: mean, terms: BTreeMap::from([("nll".to_string(), mean)]) }, steps })
+        let batches = self.model.train_batches(&self.train, &order, &self.config);
+        let mut rng = noise_rng(self.config.seed, epoch as u64);
+        restart(progress, batches.len());
+        let (mut total, mut terms, mut steps) = (0.0, BTreeMap::<String, f64>::new(), 0usize);
+        for batch in &batches {
+            let scenes: Vec<&EuclideanScene> = batch.iter().map(|&i| &self.train[i]).collect();
+            let Some(loss) = self.model.batch_loss(&scenes, &self.config, &mut rng)? else { continue };
+            progress.inc(1);
+            total += loss.total.double_value(&[]);
+            for (name, value) in &loss.terms {
+                *terms.entry((*name).to_string()).or_default() += value.double_value(&[]);
+            }
+            self.optimizer.zero_grad();
+            loss.total.backward();
+            if let Some(max_norm) = self.config.clip_grad {
+                self.optimizer.clip_grad_norm(max_norm);
+            }
+            self.optimizer.step(lr);
+            steps += 1;
+        }
+        let per_step = steps.max(1) as f64;
+        let terms = terms.into_iter().map(|(name, sum)| (name, sum / per_step)).collect();
+        Ok(EpochLoss { means: LossMeans { total: total / per_step, terms }, steps })
     }
 
     fn validate(&self) -> Result<f64> {
-        let scenes: Vec<&EuclideanScene> = self.val.iter().collect();
-        tch::no_grad(|| {
-            let (mean, groups) =
-                euclidean_accumulate(self.model.as_ref(), self.config.batch_size, &scenes, false, |_| {})?;
-            // The original divides the summed group means by the number of scenes.
-            Ok(mean * groups as f64 / scenes.len().max(1) as f64)
-        })
+        let mut rng = noise_rng(self.config.seed, VALIDATION_STREAM);
+        tch::no_grad(|| self.model.validate(&self.val, &self.config, &mut rng))
     }
 
     fn vars(&self) -> &VarStore {

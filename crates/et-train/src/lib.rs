@@ -28,8 +28,9 @@ pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
 pub use config::{Batching, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
-    EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, OptimizerKind, Schedule, build_euclidean,
-    euclidean_accumulate, recipe as euclidean_recipe, sample_paths,
+    BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, OptimizerKind,
+    PECNET_VAL_PEDS, ProtocolMetrics, Schedule, accumulation_groups, build_euclidean, euclidean_accumulate,
+    gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe, sample_paths,
 };
 pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};

@@ -30,8 +30,9 @@ pub struct EpochRecord {
     pub lr: f64,
     /// Mean training loss per forward (display only, as in the reference).
     pub train_loss: f64,
-    /// Its terms by name, means per forward (ET: `coeff`, `ade`, `fde`; Euclidean: `nll`); empty
-    /// in records written before they were logged.
+    /// Its terms by name, means per forward (ET: `coeff`, `ade`, `fde`; Euclidean STGCNN and
+    /// SGCN: `nll`; Euclidean PECNet: `rcl`, `kld`, `adl`, per step); empty in records written
+    /// before they were logged.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub train_terms: BTreeMap<String, f64>,
     /// Optimizer steps taken.
@@ -71,7 +72,8 @@ pub struct RunRecord {
     pub history: Vec<EpochRecord>,
     /// Seconds of the ET-state fit (0 for the Euclidean baseline).
     pub init_seconds: f64,
-    /// `min_fde` (ET) or `nll` (Euclidean).
+    /// `min_fde` (ET), `nll` (Euclidean STGCNN and SGCN) or `pecnet_ade` (Euclidean PECNet: the
+    /// §3.4 protocol ADE, in the data's unit); `EuclideanRecipe::val_metric`.
     pub val_metric: String,
     /// Who trained which epochs.
     #[serde(default)]

@@ -21,7 +21,7 @@ use tch::{Device, Kind, Tensor};
 use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
 use crate::config::{Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
-use crate::euclidean::{EuclideanLearner, EuclideanModel, EuclideanScene, build_euclidean, sample_paths};
+use crate::euclidean::{EuclideanLearner, EuclideanModel, EuclideanScene, ProtocolMetrics, build_euclidean};
 use crate::optim::{AdamW, Optimizer};
 use crate::record::{EpochRecord, Invocation, RunRecord};
 use crate::state_cache::StateCache;
@@ -373,7 +373,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
         }
         Space::Euclidean => {
             let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), &train_data, &val_data)?;
-            let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, "nll"));
+            let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, learner.val_metric()));
             run_epochs(&mut learner, config, dir, record, options)
         }
     }
@@ -509,7 +509,10 @@ fn run_epochs(
         }
         let snapshot = Snapshot { vars: learner.vars(), optimizer: Some(learner.optimizer().state()), state };
         checkpoint::save(&dir.join("latest"), &snapshot)?;
-        let metric = if config.space == Space::Et { "val min-FDE" } else { "val NLL" };
+        let metric = match config.space {
+            Space::Et => "val min-FDE",
+            Space::Euclidean => crate::euclidean::recipe(&config.baseline).map_or("val", |r| r.val_label),
+        };
         let terms: Vec<String> = means.terms.iter().map(|(name, value)| format!("{name} {value:.4}")).collect();
         let line = format!(
             "loss {loss:.4} ({})  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
@@ -661,6 +664,12 @@ pub struct ScenePrediction {
     /// # Shapes
     /// `(N, T_obs, 2)`
     pub noisy_obs: Option<ndarray::Array3<f64>>,
+    /// The errors of the model's own test protocol, for a model that has one (the Euclidean
+    /// PECNet's §3.4 ADE/FDE, which Table 2's PECNet† column reports); `pred` and [`metrics`]
+    /// are the project's best-of-S either way.
+    ///
+    /// [`metrics`]: ScenePrediction::metrics
+    pub protocol: Option<ProtocolMetrics>,
 }
 
 impl ScenePrediction {
@@ -834,8 +843,10 @@ impl Trained {
                         _ => None,
                     };
                     let input = noisy_obs.as_ref().unwrap_or(&scene.obs);
+                    let (pred, protocol) = self.forecast(input.view(), Some(scene.fut.view()))?;
                     Ok(ScenePrediction {
-                        pred: self.predict(input.view())?,
+                        pred,
+                        protocol,
                         file: test.files[scene.source].clone(),
                         frames: scene.frames.clone(),
                         ped_ids: scene.ped_ids.clone(),
@@ -849,28 +860,35 @@ impl Trained {
         })
     }
 
-    /// S futures of each pedestrian of one scene, in world coordinates. The Euclidean baseline
-    /// samples from libtorch's global generator (seed it with `tch::manual_seed` to repeat a draw).
+    /// S futures of each pedestrian of one scene, in world coordinates. The Euclidean baselines
+    /// sample from libtorch's global generator (seed it with `tch::manual_seed` to repeat a draw).
     ///
     /// # Shapes
     /// `obs`: `(N, T_obs, 2)` → `(S, N, T_pred, 2)`.
     pub fn predict(&self, obs: ndarray::ArrayView3<f64>) -> Result<ndarray::Array4<f64>> {
+        Ok(self.forecast(obs, None)?.0)
+    }
+
+    /// [`predict`](Self::predict), and with the true future `fut` the errors of the model's own
+    /// test protocol, where it has one (the same samples: PECNet's destinations serve both).
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)` → `(S, N, T_pred, 2)`.
+    fn forecast(
+        &self,
+        obs: ndarray::ArrayView3<f64>,
+        fut: Option<ndarray::ArrayView3<f64>>,
+    ) -> Result<(ndarray::Array4<f64>, Option<ProtocolMetrics>)> {
         let n = obs.shape()[0] as i64;
-        let futures = match &self.model {
+        let (futures, protocol) = match &self.model {
             TrainedModel::Et(model) => {
                 let batch = model.prepare(obs, None, vec![n])?;
-                tch::no_grad(|| model.forward(&batch, false))?.futures
+                (tch::no_grad(|| model.forward(&batch, false))?.futures, None)
             }
             TrainedModel::Euclidean(model) => {
-                let device = self._vars.device();
-                let scene = EuclideanScene::observed(obs, model.as_ref(), device);
-                let last: Vec<f32> =
-                    obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).iter().map(|&v| v as f32).collect();
-                let last = Tensor::from_slice(&last).view([n, 2]).to_device(device);
-                tch::no_grad(|| -> Result<Tensor> {
-                    let params = model.forward(&scene, false)?;
-                    Ok(sample_paths(&params, &last, self.config.num_samples as i64))
-                })?
+                let scene = EuclideanScene::of_positions(obs, fut, model.as_ref(), self._vars.device());
+                let forecast = tch::no_grad(|| model.forecast(&scene, self.config.num_samples as i64))?;
+                (forecast.futures, forecast.protocol)
             }
         };
         let futures = to_array4(&futures.to_kind(Kind::Float));
@@ -885,6 +903,6 @@ impl Trained {
                 }
             )));
         }
-        Ok(futures)
+        Ok((futures, protocol))
     }
 }

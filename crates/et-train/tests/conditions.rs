@@ -47,9 +47,9 @@ fn quadratic_sse(y: &[f64]) -> f64 {
         a.swap(col, pivot);
         for r in 0..3 {
             if r != col {
-                let f = a[r][col] / a[col][col];
-                for c in col..4 {
-                    a[r][c] -= f * a[col][c];
+                let (f, pivot_row) = (a[r][col] / a[col][col], a[col]);
+                for (value, pivot) in a[r].iter_mut().zip(pivot_row).skip(col) {
+                    *value -= f * pivot;
                 }
             }
         }

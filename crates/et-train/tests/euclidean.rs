@@ -2,7 +2,7 @@
 //! resumes, tests and predicts with its own recipe (§2.3), Adam is PyTorch's coupled-L2 Adam, and
 //! the Euclidean Social-STGCNN is unchanged (its committed cell tests to its recorded metrics).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use et_data::Split;
 use et_train::{
@@ -12,8 +12,8 @@ use et_train::{
 use serde_json::Value;
 use tch::{Kind, Tensor};
 
-/// Train and val scenes of the quick runs: 20 scenes in groups of 8 are 3 optimizer steps (§0.4).
-const SCENES: usize = 20;
+mod common;
+use common::{SCENES, finish_repeat_and_resume, history, options, workspace};
 
 fn sgcn(num_epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -22,27 +22,6 @@ fn sgcn(num_epochs: usize) -> TrainConfig {
         seed: 3,
         ..TrainConfig::euclidean("zara1", "sgcn").expect("the Euclidean SGCN exists")
     }
-}
-
-fn options(stop_after: Option<usize>) -> RunOptions {
-    RunOptions { scene_limit: Some(SCENES), stop_after, ..RunOptions::default() }
-}
-
-/// The epochs of a run's `latest/state.json` without their timings.
-fn history(dir: &Path) -> Vec<Value> {
-    let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state written");
-    let state: Value = serde_json::from_str(&text).expect("json");
-    let mut epochs = state["history"].as_array().expect("history").clone();
-    for epoch in &mut epochs {
-        let epoch = epoch.as_object_mut().expect("an epoch");
-        epoch.remove("train_seconds");
-        epoch.remove("val_seconds");
-    }
-    epochs
-}
-
-fn bytes(path: PathBuf) -> Vec<u8> {
-    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 #[test]
@@ -60,23 +39,7 @@ fn euclidean_sgcn_trains_deterministically_resumes_exactly_and_predicts() {
     assert!(first[0]["train_terms"]["nll"].as_f64().is_some_and(f64::is_finite), "{first:?}");
     assert!(first[0]["val"].as_f64().is_some_and(f64::is_finite), "{first:?}");
     assert_eq!((first[0]["lr"].as_f64(), first[0]["steps"].as_u64()), (Some(0.01), Some(3)));
-    let full = train(&config, &a, &options(None)).expect("second epoch");
-    assert!(full.finished && full.epochs == 2);
-
-    // Same seed, same numbers.
-    let again = train(&config, &b, &options(None)).expect("trains");
-    assert_eq!((again.best_val, again.best_epoch), (full.best_val, full.best_epoch));
-    assert_eq!(history(&a), history(&b));
-    assert_eq!(bytes(a.join("latest/weights.safetensors")), bytes(b.join("latest/weights.safetensors")));
-
-    // Stopped after one epoch, then resumed: the uninterrupted run, Adam's moments included.
-    train(&config, &c, &options(Some(1))).expect("first epoch");
-    let resumed = train(&config, &c, &options(None)).expect("resumes");
-    assert_eq!((resumed.epochs, resumed.best_val), (2, full.best_val));
-    assert_eq!(history(&b), history(&c));
-    for file in ["weights.safetensors", "optimizer.safetensors"] {
-        assert_eq!(bytes(b.join("latest").join(file)), bytes(c.join("latest").join(file)), "{file}");
-    }
+    finish_repeat_and_resume(&config, [&a, &b, &c]);
 
     // The checkpoint tests (seeded sampling: twice the same) and predicts 20 finite futures.
     let trained = load_trained(&a.join("best"), tch::Device::Cpu).expect("loads");
@@ -143,8 +106,8 @@ fn the_stgcnn_recipe_is_the_one_its_committed_cells_and_configs_use() {
 
 #[test]
 fn an_unavailable_euclidean_model_is_an_error_listing_the_available_ones() {
-    assert_eq!(EUCLIDEAN_RECIPES.iter().map(|r| r.name).collect::<Vec<_>>(), ["stgcnn", "sgcn"]);
-    for baseline in ["pecnet", "agentformer", "lbebm", "implicit"] {
+    assert_eq!(EUCLIDEAN_RECIPES.iter().map(|r| r.name).collect::<Vec<_>>(), ["stgcnn", "sgcn", "pecnet"]);
+    for baseline in ["agentformer", "lbebm", "implicit"] {
         let text = format!(r#"{{"baseline": "{baseline}", "space": "euclidean"}}"#);
         let message = TrainConfig::from_json(&text, "e.json").expect_err("no such model").to_string();
         assert!(
@@ -281,10 +244,6 @@ fn adams_state_restores_a_run_exactly() {
         }
     }
     assert_eq!(values(&a), values(&c));
-}
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 /// The committed Euclidean Social-STGCNN cell loads through the trait and tests to the metrics

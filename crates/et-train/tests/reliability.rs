@@ -35,7 +35,8 @@ fn a_stored_state_of_the_wrong_shape_is_an_error_naming_the_file() {
     let best = root.path().join("best");
     let path = best.join("state.json");
     let original: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("reads")).expect("json");
-    let edits: [(&str, fn(&mut Value)); 3] = [
+    type Edit = (&'static str, fn(&mut Value));
+    let edits: [Edit; 3] = [
         ("k = 0", |s| s["config"]["k"] = 0.into()),
         ("anchors with 5 rows", |s| {
             let rows = s["et_state"]["moving"]["anchors"].as_array_mut().expect("rows");

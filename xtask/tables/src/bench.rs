@@ -11,7 +11,7 @@ use et_anchors::KMeansAlgorithm;
 use et_train::{Batching, RunOptions, TrainConfig, train};
 use serde_json::{Value, json};
 
-use crate::cells::check_backbones;
+use crate::cells::{check_backbones, parse_kmeans};
 use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
@@ -34,13 +34,6 @@ pub struct Args {
     /// Where the table goes (`<out_dir>/bench/epochs-<dataset>.{md,json}`).
     #[arg(long, default_value = "results")]
     out_dir: PathBuf,
-}
-
-fn parse_kmeans(name: &str) -> Result<KMeansAlgorithm, String> {
-    KMeansAlgorithm::from_name(name).ok_or_else(|| {
-        let names: Vec<&str> = KMeansAlgorithm::ALL.iter().map(|a| a.name()).collect();
-        format!("unknown k-means implementation {name:?}; expected one of {}", names.join(", "))
-    })
 }
 
 /// The 1-, 5- and 15-minute load averages (Linux), or null.
@@ -71,7 +64,7 @@ pub fn run(args: &Args) -> Result<()> {
             let dir = tempfile::tempdir()?;
             let load_before = load_average();
             let started = Instant::now();
-            train(&config, dir.path(), &RunOptions::default()).with_context(|| format!("{backbone}"))?;
+            train(&config, dir.path(), &RunOptions::default()).with_context(|| backbone.clone())?;
             let wall = started.elapsed().as_secs_f64();
             let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
             let epoch = &record["history"][0];

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
-use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
+use et_metrics::PedMetrics;
+use et_train::{ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
@@ -289,7 +290,16 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
     };
     let summary = train(&config, &dir.join("run"), &options)?;
     let trained = load_trained(&dir.join("run/best"), device)?;
-    let metrics = trained.test(None)?.mean();
+    let (mut all, mut protocol) = (PedMetrics::default(), None::<ProtocolMetrics>);
+    for scene in trained.test_predictions(None, trained.config.seed)? {
+        all.extend(scene.metrics()?);
+        match (&mut protocol, scene.protocol) {
+            (Some(sum), Some(more)) => sum.extend(more),
+            (sum @ None, more) => *sum = more,
+            (Some(_), None) => bail!("{}: a scene without the model's test protocol", cell.name()),
+        }
+    }
+    let metrics = all.mean();
     let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
     let history = record["history"].as_array().cloned().unwrap_or_default();
     let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
@@ -308,6 +318,11 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         "provenance": provenance(wall_s, json!({})),
     });
     value["commit"] = value["provenance"]["commit"].clone();
+    if let Some(p) = &protocol {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        value["protocol"] = json!({"name": p.protocol, "ade": mean(&p.ade), "fde": mean(&p.fde)});
+        eprintln!("{}: {} ADE {:.3} FDE {:.3}", cell.name(), p.protocol, mean(&p.ade), mean(&p.fde));
+    }
     write_file_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     eprintln!(
         "{}: ADE {:.3} FDE {:.3} TCC {:.3} COL {:.3}",
@@ -318,6 +333,14 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         metrics.col
     );
     Ok(())
+}
+
+/// A k-means implementation by name (`--kmeans`), checked against the list.
+pub fn parse_kmeans(name: &str) -> Result<et_anchors::KMeansAlgorithm, String> {
+    et_anchors::KMeansAlgorithm::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = et_anchors::KMeansAlgorithm::ALL.iter().map(|a| a.name()).collect();
+        format!("unknown k-means implementation {name:?}; expected one of {}", names.join(", "))
+    })
 }
 
 /// Mean and sample standard deviation.

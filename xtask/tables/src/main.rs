@@ -29,6 +29,8 @@ mod table2;
 #[cfg(feature = "torch")]
 mod table3;
 #[cfg(feature = "torch")]
+mod table4;
+#[cfg(feature = "torch")]
 mod table5;
 #[cfg(feature = "torch")]
 mod table6;
@@ -119,6 +121,10 @@ enum Table {
     /// Table 3: the six ET backbones beside other methods on ETH/UCY (resumable cells).
     #[cfg(feature = "torch")]
     Table3(table3::Args),
+    /// Table 4: the SGCN ablation — baseline, ET input/output, and the anchors alone clustered in
+    /// either space (reads the cells; the anchor rows need no training).
+    #[cfg(feature = "torch")]
+    Table4(table4::Args),
     /// Table 5: all versus non-linear pedestrians, in Euclidean and ET space (tests the finished
     /// cells; no training).
     #[cfg(feature = "torch")]
@@ -137,6 +143,8 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
         #[cfg(feature = "torch")]
         Command::Reproduce { table: Table::Table3(args) } => table3::run(&args),
+        #[cfg(feature = "torch")]
+        Command::Reproduce { table: Table::Table4(args) } => table4::run(&args),
         #[cfg(feature = "torch")]
         Command::Reproduce { table: Table::Table5(args) } => table5::run(&args),
         #[cfg(feature = "torch")]

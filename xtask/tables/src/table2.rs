@@ -109,7 +109,10 @@ impl<'a> Finished<'a> {
 
     fn values(&self, backbone: &str, dataset: &str, space: &str, metric: &str) -> Vec<f64> {
         let key = (backbone.to_string(), dataset.to_string(), space.to_string());
-        self.groups.get(&key).map_or(Vec::new(), |cs| cs.iter().filter_map(|c| c[metric].as_f64()).collect())
+        // A model with a test protocol of its own (the Euclidean PECNet†) is reported by it, as
+        // the paper does; its best-of-20 values stay in the cell's record.
+        let value = |c: &Value| c["protocol"].get(metric).or(c.get(metric)).and_then(Value::as_f64);
+        self.groups.get(&key).map_or(Vec::new(), |cs| cs.iter().filter_map(|c| value(c)).collect())
     }
 
     /// Mean, std and count over seeds; "avg" is the mean of the five scenes' means, once all five
@@ -167,7 +170,10 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
          acceptance band (±0.02 m in ET space, ±0.05 m in Euclidean space). AVG = mean of the five \
          scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
          scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
-         docs/early-stopping.md), not the reference's 256 epochs.\n",
+         docs/early-stopping.md), not the reference's 256 epochs. The Euclidean PECNet† is reported \
+         by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
+         destination nearest the truth, FDE = min over 20 destinations), as the paper's column is; \
+         its best-of-20 ADE/FDE stay in its `cell.json`.\n",
     );
     let mut missing = Vec::new();
     for backbone in TABLE2_BACKBONES {

@@ -99,6 +99,11 @@ fn names(record: &RunRecord) -> Names {
                 "training loss: coefficient distance (normalised) + ADE + FDE ({unit}) of the best of {samples}, mean per forward"
             ),
         )
+    } else if record.val_metric == "pecnet_ade" {
+        (
+            "training loss (RCL + KLD + ADL, scaled)".to_string(),
+            "training loss: PECNet's RCL + KLD + ADL (normalised ×data_scale units), mean per step".to_string(),
+        )
     } else {
         (
             "training loss (bivariate Gaussian NLL)".to_string(),
@@ -116,9 +121,18 @@ fn names(record: &RunRecord) -> Names {
             "validation NLL (bivariate Gaussian, the reference's per-scene mean)".to_string(),
             String::new(),
         ),
+        "pecnet_ade" => (
+            format!("validation ADE, PECNet protocol ({unit})"),
+            format!("validation ADE, PECNet's protocol with {samples} destinations ({unit})"),
+            format!(" {unit}"),
+        ),
         other => (format!("validation {other}"), format!("validation {other}"), String::new()),
     };
-    let terms_axis = format!("loss term (coefficients normalised, ADE/FDE in {unit})");
+    let terms_axis = if record.val_metric == "pecnet_ade" {
+        "loss term (×data_scale units)".to_string()
+    } else {
+        format!("loss term (coefficients normalised, ADE/FDE in {unit})")
+    };
     Names { train_axis, train_legend, val_axis, val_legend, val_unit, terms_axis }
 }
 

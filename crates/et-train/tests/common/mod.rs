@@ -1,0 +1,62 @@
+//! Helpers of the Euclidean trainer tests (`euclidean.rs`, `euclidean_pecnet.rs`).
+
+use std::path::{Path, PathBuf};
+
+use et_train::{RunOptions, TrainConfig, TrainSummary, train};
+use serde_json::Value;
+
+/// Train and val scenes of the quick runs: 20 scenes in groups of 8 are 3 optimizer steps (§0.4).
+pub const SCENES: usize = 20;
+
+/// The quick runs' options: [`SCENES`] train and val scenes.
+pub fn options(stop_after: Option<usize>) -> RunOptions {
+    RunOptions { scene_limit: Some(SCENES), stop_after, ..RunOptions::default() }
+}
+
+/// The epochs of a run's `latest/state.json` without their timings.
+pub fn history(dir: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state written");
+    let state: Value = serde_json::from_str(&text).expect("json");
+    let mut epochs = state["history"].as_array().expect("history").clone();
+    for epoch in &mut epochs {
+        let epoch = epoch.as_object_mut().expect("an epoch");
+        epoch.remove("train_seconds");
+        epoch.remove("val_seconds");
+    }
+    epochs
+}
+
+/// A file's bytes.
+pub fn bytes(path: PathBuf) -> Vec<u8> {
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Completes the 2-epoch run begun in `a` (stopped after its first epoch), trains it again from
+/// scratch in `b`, and in `c` stops it after one epoch and resumes it; asserts that the same seed
+/// gives the same history and weights, and that the resumed run is the uninterrupted one, the
+/// optimizer's moments included. Returns the completed run's summary.
+pub fn finish_repeat_and_resume(config: &TrainConfig, [a, b, c]: [&Path; 3]) -> TrainSummary {
+    let full = train(config, a, &options(None)).expect("second epoch");
+    assert!(full.finished && full.epochs == 2);
+
+    // Same seed, same numbers.
+    let again = train(config, b, &options(None)).expect("trains");
+    assert_eq!((again.best_val, again.best_epoch), (full.best_val, full.best_epoch));
+    assert_eq!(history(a), history(b));
+    assert_eq!(bytes(a.join("latest/weights.safetensors")), bytes(b.join("latest/weights.safetensors")));
+
+    // Stopped after one epoch, then resumed: the uninterrupted run, Adam's moments included.
+    train(config, c, &options(Some(1))).expect("first epoch");
+    let resumed = train(config, c, &options(None)).expect("resumes");
+    assert_eq!((resumed.epochs, resumed.best_val), (2, full.best_val));
+    assert_eq!(history(b), history(c));
+    for file in ["weights.safetensors", "optimizer.safetensors"] {
+        assert_eq!(bytes(b.join("latest").join(file)), bytes(c.join("latest").join(file)), "{file}");
+    }
+    full
+}

@@ -1,0 +1,217 @@
+//! Table 4: the SGCN ablation — the baseline, each step into ET space, and the anchors alone.
+//! Variants are defined in docs/ablations.md. Rows come from:
+//! - Baseline: the Euclidean SGCN cells (`sgcn-euclidean-<scene>-s<seed>`);
+//! - the intermediate models, ET input with Euclidean output ("+ Observed trajectory") and ET
+//!   output without anchors ("+ Predicted trajectory"): not built yet, listed as such;
+//! - + Trajectory anchor: the ET-SGCN cells (Table 2's);
+//! - Euclidean anchor and ET anchor: no training — the 20 anchors of each pedestrian's group,
+//!   reconstructed in its frame with zero correction (reference §2.6: "without any refinement"),
+//!   fitted on train + val like every cell's, clustered in coordinate space (then projected) or in
+//!   ET space, scored best-of-20 on the test split.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use et_anchors::{AnchorParams, AnchorSpace, KMeansAlgorithm};
+use et_data::Split;
+use et_model::EtState;
+use et_train::{Space, TrainConfig, load_split};
+use serde_json::{Value, json};
+
+use crate::cells::parse_kmeans;
+use crate::paper::{SCENES, TABLE4};
+use crate::provenance::provenance;
+use crate::table5::{AblationArgs, finish, report_tail, tolerance};
+
+/// Options of `cargo xtask reproduce table4`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    ablation: AblationArgs,
+    /// The anchors' k-means implementation for the anchor rows (`linfa`: the one the committed
+    /// cells' anchors were fitted with, so that the ET anchor row holds their very anchors).
+    #[arg(long, default_value = "linfa", value_parser = parse_kmeans)]
+    kmeans: KMeansAlgorithm,
+}
+
+/// Best-of-S ADE and FDE of the anchors alone on a scene's test split, for both anchor spaces:
+/// `[[ADE, FDE] Euclidean, [ADE, FDE] ET]`, and the number of test pedestrians.
+pub fn anchor_rows(
+    dataset: &str,
+    seed: u64,
+    kmeans: KMeansAlgorithm,
+    limit: Option<usize>,
+) -> Result<([[f64; 2]; 2], usize)> {
+    let config = TrainConfig { dataset: dataset.into(), seed, ..TrainConfig::default() }.validated()?;
+    let train = load_split(&config, Split::Train, None)?;
+    let val = load_split(&config, Split::Val, None)?;
+    let test = load_split(&config, Split::Test, limit)?;
+    let (obs, fut) = et_data::stack_splits(&[&train, &val]);
+    let params = AnchorParams::new(config.num_samples).seed(seed).algorithm(kmeans);
+    let mut rows = [[0.0; 2]; 2];
+    let mut pedestrians = 0;
+    for (row, space) in rows.iter_mut().zip([AnchorSpace::Euclidean, AnchorSpace::Et]) {
+        let state = EtState::fit_in(obs.view(), fut.view(), config.k, config.static_dist(), &params, space)
+            .with_context(|| format!("{dataset}: fitting {space:?} anchors"))?;
+        let (mut ade, mut fde) = (Vec::new(), Vec::new());
+        for scene in &test.scenes {
+            let pred = state.anchor_futures(scene.obs.view())?;
+            ade.extend(et_metrics::ade(pred.view(), scene.fut.view())?);
+            fde.extend(et_metrics::fde(pred.view(), scene.fut.view())?);
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        *row = [mean(&ade), mean(&fde)];
+        pedestrians = ade.len();
+    }
+    Ok((rows, pedestrians))
+}
+
+/// Computes the anchor rows, reads the cells, then prints and (unless `--report-only`) writes
+/// the table.
+pub fn run(args: &Args) -> Result<()> {
+    let (md, value) = build(args)?;
+    finish(&md, value, &args.ablation.path("table4"), !args.ablation.report_only)
+}
+
+/// `a/f`, or `—`.
+fn cell_text(values: Option<[f64; 2]>) -> String {
+    values.map_or("—".into(), |[a, f]| format!("{a:.3}/{f:.3}"))
+}
+
+/// The report's markdown and JSON.
+pub fn build(args: &Args) -> Result<(String, Value)> {
+    let ablation = &args.ablation;
+    ablation.check()?;
+    let started = Instant::now();
+    let (finished, missing) = ablation.cells()?;
+    let metric = |space: Space, dataset: &str| -> Option<[f64; 2]> {
+        let name = ablation.cell(space, dataset).name();
+        let (_, record) = finished.iter().find(|(c, _)| c.name() == name)?;
+        Some([record["ade"].as_f64()?, record["fde"].as_f64()?])
+    };
+    let mut values: Vec<Vec<Option<[f64; 2]>>> = vec![Vec::new(); TABLE4.len()];
+    let mut anchors_json = serde_json::Map::new();
+    for dataset in &ablation.datasets {
+        let (anchor, pedestrians) = anchor_rows(dataset, ablation.seed, args.kmeans, ablation.scene_limit)?;
+        eprintln!(
+            "{dataset}: Euclidean anchor {:?}, ET anchor {:?} on {pedestrians} pedestrians",
+            anchor[0], anchor[1]
+        );
+        anchors_json.insert(
+            dataset.clone(),
+            json!({"euclidean_anchor": anchor[0], "et_anchor": anchor[1], "pedestrians": pedestrians}),
+        );
+        let row_values = [
+            metric(Space::Euclidean, dataset),
+            None,
+            None,
+            metric(Space::Et, dataset),
+            Some(anchor[0]),
+            Some(anchor[1]),
+        ];
+        for (column, value) in values.iter_mut().zip(row_values) {
+            column.push(value);
+        }
+    }
+    let columns: Vec<&str> = SCENES.iter().copied().filter(|s| ablation.datasets.iter().any(|d| d == s)).collect();
+    let position = |scene: &str| ablation.datasets.iter().position(|d| d == scene).expect("a scene asked for");
+    let mut md = format!(
+        "# Table 4: SGCN ablation (ADE/FDE in m, best of 20), ours / paper\n\n\
+         Variants: docs/ablations.md. Anchor rows: the 20 anchors alone (zero correction), fitted on \
+         train + val with {} k-means, on every test pedestrian; the other rows are the trained cells' \
+         test metrics.\n\n",
+        args.kmeans.name()
+    );
+    let header = |first: &str| {
+        let scenes: String = columns.iter().chain(["avg"].iter()).map(|c| format!(" {} |", c.to_uppercase())).collect();
+        format!("| {first} |{scenes}\n|---|{}\n", "---|".repeat(columns.len() + 1))
+    };
+    md += &header("model");
+    let mut delta = header("Δ (ours − paper)");
+    for (row, ours) in TABLE4.iter().zip(&values) {
+        md += &format!("| {} |", row.label);
+        let mut line = format!("| {} |", row.label);
+        let avg = (columns.len() == SCENES.len())
+            .then(|| {
+                let all: Option<Vec<[f64; 2]>> = ours.iter().copied().collect();
+                all.map(|v| [0, 1].map(|m| v.iter().map(|x| x[m]).sum::<f64>() / v.len() as f64))
+            })
+            .flatten();
+        let mut any = false;
+        for (scene, value) in columns.iter().map(|s| (*s, ours[position(s)])).chain([("avg", avg)]) {
+            let i = SCENES.iter().position(|s| *s == scene).unwrap_or(5);
+            let (pa, pf) = row.values[i];
+            md += &format!(" {} / {pa:.2}/{pf:.2} |", cell_text(value));
+            line += &match value {
+                Some([a, f]) => {
+                    any = true;
+                    let band = tolerance(if row.label == "Baseline" { "euclidean" } else { "et" });
+                    let mark = if (a - pa).abs() <= band && (f - pf).abs() <= band { "✓" } else { "✗" };
+                    format!(" {:+.3}/{:+.3} {mark} |", a - pa, f - pf)
+                }
+                None => " |".into(),
+            };
+        }
+        md += "\n";
+        if any {
+            delta += &(line + "\n");
+        }
+    }
+    md += "\n+ Observed trajectory (ET input, Euclidean output) and + Predicted trajectory (ET output, no \
+           anchors) are not built yet (docs/ablations.md defines them). Band: ±0.05 m for the Euclidean \
+           baseline, ±0.02 m otherwise.\n\n";
+    md += &delta;
+    let records: Vec<Value> = finished.iter().map(|(_, r)| r.clone()).collect();
+    md += &report_tail(ablation, &records, &missing);
+    let value = json!({
+        "anchors": anchors_json,
+        "kmeans": args.kmeans,
+        "scene_limit": ablation.scene_limit,
+        "cells": records,
+        "missing": missing,
+        "provenance": provenance(started.elapsed().as_secs_f64(), json!({"seed": ablation.seed})),
+    });
+    Ok((md, value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::table5::tests::{args as ablation_args, tiny_cells};
+
+    /// The entries of the row starting with `| label |`.
+    fn row<'a>(md: &'a str, label: &str) -> Vec<&'a str> {
+        let prefix = format!("| {label} |");
+        let line = md.lines().find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("no row {prefix} in\n{md}"));
+        line.trim_matches('|').split('|').map(str::trim).collect()
+    }
+
+    #[test]
+    fn the_report_sets_the_cells_and_the_anchor_rows_beside_the_paper() {
+        let root = tiny_cells();
+        let mut ablation = ablation_args(root, 4);
+        ablation.datasets = vec!["zara1".into()];
+        let (md, value) = build(&Args { ablation, kmeans: KMeansAlgorithm::Sklearn }).expect("report");
+        let record = |space: &str| -> Value {
+            let path = root.join(format!("cells/stgcnn-{space}-zara1-s3/cell.json"));
+            serde_json::from_str(&std::fs::read_to_string(path).expect("cell.json")).expect("json")
+        };
+        for (label, space) in [("Baseline", "euclidean"), ("+ Trajectory anchor", "et")] {
+            let r = record(space);
+            let ours = format!("{:.3}/{:.3} / ", r["ade"].as_f64().expect("ade"), r["fde"].as_f64().expect("fde"));
+            assert!(row(&md, label)[1].starts_with(&ours), "{label}: {:?} vs {ours}", row(&md, label));
+        }
+        for label in ["+ Observed trajectory", "+ Predicted trajectory"] {
+            assert!(row(&md, label)[1].starts_with("— / 0.2"), "{label}: {:?}", row(&md, label));
+        }
+        let anchors = &value["anchors"]["zara1"];
+        assert!(anchors["pedestrians"].as_u64().expect("count") > 0);
+        for (label, key) in [("Euclidean anchor", "euclidean_anchor"), ("ET anchor", "et_anchor")] {
+            let [ade, fde] = [0, 1].map(|m| anchors[key][m].as_f64().expect("a number"));
+            assert!(ade > 0.05 && ade < fde && fde < 2.0, "{key}: {ade}/{fde}");
+            assert!(row(&md, label)[1].starts_with(&format!("{ade:.3}/{fde:.3} / ")), "{:?}", row(&md, label));
+        }
+        assert!(md.contains("Quick check: only the first 4 test scenes"), "{md}");
+        assert_eq!(value["missing"], serde_json::json!([]));
+    }
+}
