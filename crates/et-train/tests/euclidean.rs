@@ -13,7 +13,7 @@ use serde_json::Value;
 use tch::{Kind, Tensor};
 
 mod common;
-use common::{SCENES, finish_repeat_and_resume, history, options, workspace};
+use common::{SCENES, check_parameter_bound, finish_repeat_and_resume, history, options, workspace};
 
 fn sgcn(num_epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -288,31 +288,10 @@ fn the_committed_stgcnn_euclidean_zara1_cell_retrains_its_first_epoch_exactly() 
 /// with the original sizes) and for other sizes and windows, and is not far above.
 #[test]
 fn the_parameter_bound_bounds_the_euclidean_sgcn() {
-    let sizes = [
-        et_sgcn::SgcnConfig::default(),
-        et_sgcn::SgcnConfig { attention_dims: 32, heads: 2, gcn_dims: 8, tcn_layers: 3, ..Default::default() },
-    ];
-    for (i, sizes) in sizes.into_iter().enumerate() {
-        for (obs_len, pred_len) in [(8, 12), (3, 30)] {
-            let config = TrainConfig {
-                obs_len,
-                pred_len,
-                backbone: Some(et_registry::BackboneConfig::Sgcn(sizes.clone())),
-                ..TrainConfig::euclidean("eth", "sgcn").expect("recipe")
-            }
-            .validated()
-            .expect("valid");
-            let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-            let _model = build_euclidean(&config, &vars).expect("builds");
-            let actual: i64 = vars.variables().values().map(Tensor::numel).map(|n| n as i64).sum();
-            if i == 0 && (obs_len, pred_len) == (8, 12) {
-                assert_eq!(actual, 25_369, "the spec's verified count");
-            }
-            let bound = config.parameter_bound();
-            assert!(
-                actual as f64 <= bound && bound <= 1.2 * actual as f64,
-                "{sizes:?} {obs_len}→{pred_len}: {actual} vs {bound}"
-            );
-        }
-    }
+    let other = et_sgcn::SgcnConfig { attention_dims: 32, heads: 2, gcn_dims: 8, tcn_layers: 3, ..Default::default() };
+    check_parameter_bound(
+        "sgcn",
+        [et_sgcn::SgcnConfig::default(), other].map(et_registry::BackboneConfig::Sgcn),
+        25_369,
+    );
 }

@@ -9,10 +9,9 @@ use et_train::{
     load_trained, train,
 };
 use serde_json::Value;
-use tch::Tensor;
 
 mod common;
-use common::{SCENES, finish_repeat_and_resume, history, options, workspace};
+use common::{SCENES, check_parameter_bound, finish_repeat_and_resume, history, options, workspace};
 
 fn pecnet(num_epochs: usize) -> TrainConfig {
     // 16 pedestrians per batch, so that the 20 scenes make several steps.
@@ -140,28 +139,11 @@ fn euclidean_pecnet_trains_deterministically_resumes_exactly_and_tests_by_both_p
 /// §3.6) and for other sizes and windows, and is not far above.
 #[test]
 fn the_parameter_bound_bounds_the_euclidean_pecnet() {
-    let sizes = [
-        et_pecnet::PecnetConfig::default(),
-        et_pecnet::PecnetConfig { dec_size: vec![64, 32], predictor_hidden_size: vec![128], ..Default::default() },
-    ];
-    for (i, sizes) in sizes.into_iter().enumerate() {
-        for (obs_len, pred_len) in [(8, 12), (3, 30)] {
-            let config = TrainConfig {
-                obs_len,
-                pred_len,
-                backbone: Some(et_registry::BackboneConfig::Pecnet(sizes.clone())),
-                ..TrainConfig::euclidean("eth", "pecnet").expect("recipe")
-            }
-            .validated()
-            .expect("valid");
-            let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-            let _model = build_euclidean(&config, &vars).expect("builds");
-            let actual: i64 = vars.variables().values().map(Tensor::numel).map(|n| n as i64).sum();
-            if i == 0 && (obs_len, pred_len) == (8, 12) {
-                assert_eq!(actual, 2_099_692, "euclidean-baselines.md §3.6");
-            }
-            let bound = config.parameter_bound();
-            assert!(actual as f64 <= bound && bound <= 1.2 * actual as f64, "{sizes:?} {obs_len}→{pred_len}");
-        }
-    }
+    let other =
+        et_pecnet::PecnetConfig { dec_size: vec![64, 32], predictor_hidden_size: vec![128], ..Default::default() };
+    check_parameter_bound(
+        "pecnet",
+        [et_pecnet::PecnetConfig::default(), other].map(et_registry::BackboneConfig::Pecnet),
+        2_099_692,
+    );
 }

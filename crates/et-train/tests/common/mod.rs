@@ -60,3 +60,32 @@ pub fn finish_repeat_and_resume(config: &TrainConfig, [a, b, c]: [&Path; 3]) -> 
     }
     full
 }
+
+/// The config's parameter bound (which keeps absurd sizes out) holds for the Euclidean `model`
+/// with each of `sizes` and two windows, and is within 20 % of the count; with the reference
+/// sizes (the first) and window the model has `reference_count` parameters (the spec's).
+pub fn check_parameter_bound(model: &str, sizes: [et_registry::BackboneConfig; 2], reference_count: i64) {
+    for (i, sizes) in sizes.into_iter().enumerate() {
+        for (obs_len, pred_len) in [(8, 12), (3, 30)] {
+            let config = TrainConfig {
+                obs_len,
+                pred_len,
+                backbone: Some(sizes.clone()),
+                ..TrainConfig::euclidean("eth", model).expect("recipe")
+            }
+            .validated()
+            .expect("valid");
+            let vars = tch::nn::VarStore::new(tch::Device::Cpu);
+            let _model = et_train::build_euclidean(&config, &vars).expect("builds");
+            let actual: i64 = vars.variables().values().map(tch::Tensor::numel).map(|n| n as i64).sum();
+            if i == 0 && (obs_len, pred_len) == (8, 12) {
+                assert_eq!(actual, reference_count, "{model}: the spec's count");
+            }
+            let bound = config.parameter_bound();
+            assert!(
+                actual as f64 <= bound && bound <= 1.2 * actual as f64,
+                "{sizes:?} {obs_len}→{pred_len}: {actual} vs {bound}"
+            );
+        }
+    }
+}
