@@ -127,6 +127,17 @@ fn backbone_bound(sizes: &et_registry::BackboneConfig, k: f64, s: f64) -> f64 {
     }
 }
 
+/// The starting point of the S predictions in ET space ([`TrainConfig::anchors`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Anchoring {
+    /// The k-means anchors (the method).
+    #[default]
+    Kmeans,
+    /// All zero: no anchors (Table 4's ablation).
+    None,
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
 /// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -204,6 +215,11 @@ pub struct TrainConfig {
     /// reference sizes of `baseline`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub backbone: Option<et_registry::BackboneConfig>,
+    /// Where the S predictions start from (`"kmeans"`, unset: the clustered anchors of the method;
+    /// `"none"`: every anchor is zero, so the backbone predicts the S coefficient vectors itself —
+    /// Table 4's "+ Predicted trajectory", ET output without anchors).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub anchors: Option<Anchoring>,
     /// The anchors' k-means implementation (`"linfa"` or `"sklearn"`, `et_anchors::KMeansAlgorithm`);
     /// unset is linfa's, with which every committed cell was fitted.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -242,6 +258,7 @@ impl Default for TrainConfig {
             data_dir: None,
             batching: None,
             backbone: None,
+            anchors: None,
             kmeans: None,
             patience: None,
         }

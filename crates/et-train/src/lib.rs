@@ -25,7 +25,7 @@ mod state_cache;
 mod trainer;
 
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
-pub use config::{Batching, Space, TrainConfig};
+pub use config::{Anchoring, Batching, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
     BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, OptimizerKind,

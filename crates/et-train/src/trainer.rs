@@ -19,7 +19,7 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use crate::checkpoint::{self, Snapshot, et_state_from_json, et_state_json};
-use crate::config::{Batching, Space, TrainConfig};
+use crate::config::{Anchoring, Batching, Space, TrainConfig};
 use crate::error::{Error, Result};
 use crate::euclidean::{EuclideanLearner, EuclideanModel, EuclideanScene, ProtocolMetrics, build_euclidean};
 use crate::optim::{AdamW, Optimizer};
@@ -353,6 +353,10 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                         obs.shape()[0],
                         started.elapsed().as_secs_f64()
                     ));
+                    let state = match config.anchors.unwrap_or_default() {
+                        Anchoring::Kmeans => state,
+                        Anchoring::None => without_anchors(state),
+                    };
                     (state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde"))
                 }
             };
@@ -382,6 +386,14 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
 /// Checks a stored descriptor state against the config it is used with: k coefficients and S
 /// anchors in both groups, bases of `2·T × k` for the configured windows, finite values; the error
 /// names the file.
+/// The state with every anchor zero (config `"anchors": "none"`), stored so in the checkpoint.
+fn without_anchors(mut state: EtState) -> EtState {
+    for anchors in [&mut state.anchors.moving, &mut state.anchors.stationary] {
+        *anchors = et_anchors::Anchors::from_centers(ndarray::Array2::zeros(anchors.centers().dim()));
+    }
+    state
+}
+
 fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()> {
     let (k, s) = (config.k, config.num_samples);
     let groups = [

@@ -138,3 +138,26 @@ fn the_kmeans_key_selects_the_anchor_implementation() {
     assert_eq!(stored.anchors, fit(et_anchors::KMeansAlgorithm::Sklearn));
     assert_ne!(stored.anchors, fit(et_anchors::KMeansAlgorithm::Linfa));
 }
+
+/// `"anchors": "none"` (Table 4's ET output without anchors) trains from zero anchors, records
+/// them in the checkpoint, and its 20 predictions still come out distinct.
+#[test]
+fn without_anchors_every_prediction_starts_from_zero() {
+    let config: TrainConfig = serde_json::from_value(serde_json::json!({
+        "dataset": "zara1", "num_epochs": 1, "seed": 7, "batch_size": 16, "anchors": "none"
+    }))
+    .expect("a valid config");
+    let dir = tempfile::tempdir().expect("tempdir");
+    train(&config, dir.path(), &options(None)).expect("trains");
+    let trained = load_trained(&dir.path().join("best"), tch::Device::Cpu).expect("loads");
+    assert_eq!(trained.config.anchors, Some(et_train::Anchoring::None));
+    let record: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json")).expect("state")).expect("json");
+    let state = et_train::et_state_from_json(&record["et_state"], dir.path()).expect("state");
+    for anchors in [&state.anchors.moving, &state.anchors.stationary] {
+        assert!(anchors.centers().iter().all(|&v| v == 0.0), "anchors are not zero");
+    }
+    let scene = &trained.test_predictions(Some(1), 0).expect("predicts")[0];
+    let first = scene.pred.index_axis(ndarray::Axis(0), 0);
+    assert!((1..20).all(|s| scene.pred.index_axis(ndarray::Axis(0), s) != first), "samples collapsed");
+}

@@ -7,7 +7,7 @@ use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
+use et_train::{Anchoring, ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
@@ -93,6 +93,9 @@ pub struct Cell {
     /// Early stopping (a recorded recipe change, named in the cell: `…-p<P>`); `None` trains the
     /// reference's every epoch.
     pub patience: Option<usize>,
+    /// ET space only: the k-means anchors of the method, or none (Table 4's "+ Predicted
+    /// trajectory", named `<backbone>-et-noanchors-…`).
+    pub anchors: Anchoring,
 }
 
 /// `et` or `euclidean`.
@@ -131,19 +134,26 @@ pub fn check_datasets(names: &[String]) -> Result<()> {
 }
 
 impl Cell {
-    /// `<backbone>-<space>-<dataset>-s<seed>[-p<patience>]`, the cell's folder name.
+    /// `<backbone>-<space>[-noanchors]-<dataset>-s<seed>[-p<patience>]`, the cell's folder name.
     pub fn name(&self) -> String {
         let patience = self.patience.map_or(String::new(), |p| format!("-p{p}"));
-        format!("{}-{}-{}-s{}{patience}", self.backbone, space_name(self.space), self.dataset, self.seed)
+        let anchors = if self.anchors == Anchoring::None { "-noanchors" } else { "" };
+        format!("{}-{}{anchors}-{}-s{}{patience}", self.backbone, space_name(self.space), self.dataset, self.seed)
     }
 
     /// Inverse of [`Cell::name`], checking each part.
     pub fn parse(name: &str) -> Result<Self> {
-        let parts: Vec<&str> = name.split('-').collect();
+        let mut parts: Vec<&str> = name.split('-').collect();
+        let anchors = if parts.get(1) == Some(&"et") && parts.get(2) == Some(&"noanchors") {
+            parts.remove(2);
+            Anchoring::None
+        } else {
+            Anchoring::Kmeans
+        };
         let (backbone, space, dataset, seed, patience) = match parts[..] {
             [backbone, space, dataset, seed] => (backbone, space, dataset, seed, None),
             [backbone, space, dataset, seed, patience] => (backbone, space, dataset, seed, Some(patience)),
-            _ => bail!("cell {name:?}: expected <backbone>-<et|euclidean>-<dataset>-s<seed>[-p<patience>]"),
+            _ => bail!("cell {name:?}: expected <backbone>-<et[-noanchors]|euclidean>-<dataset>-s<seed>[-p<patience>]"),
         };
         let patience = patience
             .map(|p| {
@@ -162,7 +172,7 @@ impl Cell {
             .strip_prefix('s')
             .and_then(|s| s.parse().ok())
             .with_context(|| format!("cell {name:?}: seed {seed:?} is not s<integer>"))?;
-        Ok(Self { backbone: backbone.into(), space, dataset: dataset.into(), seed, patience })
+        Ok(Self { backbone: backbone.into(), space, dataset: dataset.into(), seed, patience, anchors })
     }
 
     /// The training recipe of this cell: the reference's for the backbone in ET space, the
@@ -176,6 +186,9 @@ impl Cell {
         config.baseline = self.backbone.clone();
         config.seed = self.seed;
         config.patience = self.patience;
+        if self.anchors == Anchoring::None {
+            config.anchors = Some(Anchoring::None);
+        }
         if let Some(epochs) = epochs {
             config.num_epochs = epochs;
         }
@@ -356,6 +369,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_cell_without_anchors_is_named_parsed_and_configured_as_such() {
+        let cell = Cell::parse("sgcn-et-noanchors-zara1-s0-p20").expect("parses");
+        assert_eq!((cell.anchors, cell.space, cell.patience), (Anchoring::None, Space::Et, Some(20)));
+        assert_eq!(cell.name(), "sgcn-et-noanchors-zara1-s0-p20");
+        assert_eq!(cell.config(None).expect("config").anchors, Some(Anchoring::None));
+        let plain = Cell::parse("sgcn-et-zara1-s0-p20").expect("parses");
+        assert_eq!((plain.anchors, plain.config(None).expect("config").anchors), (Anchoring::Kmeans, None));
+        assert!(Cell::parse("sgcn-euclidean-noanchors-zara1-s0").is_err());
+    }
+
+    #[test]
     fn listed_commands_cover_exactly_the_unfinished_cells_and_a_copied_result_counts_as_finished() {
         let root = tempfile::tempdir().expect("tempdir");
         let cells_dir = root.path().join("cells");
@@ -365,6 +389,7 @@ mod tests {
             dataset: dataset.into(),
             seed: 0,
             patience: Some(20),
+            anchors: Anchoring::Kmeans,
         };
         let cells = [cell("eth"), cell("hotel")];
         let listed = missing_commands(&cells, &cells_dir, None, "cpu").expect("lists");
@@ -397,6 +422,7 @@ mod tests {
             dataset: "zara2".into(),
             seed: 3,
             patience: None,
+            anchors: Anchoring::Kmeans,
         };
         assert_eq!(Cell::parse(&cell.name()).expect("parses"), cell);
         let stopped = Cell { patience: Some(20), space: Space::Et, ..cell };

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use et_train::{Space, TrainConfig};
+use et_train::{Anchoring, Space, TrainConfig};
 
 use crate::cells::{Cell, space_name};
 use crate::files::write_file_atomic;
@@ -38,7 +38,14 @@ pub fn generate() -> Result<BTreeMap<String, TrainConfig>> {
     for entry in et_registry::BACKBONES {
         for space in SPACES {
             for scene in SCENES {
-                let cell = Cell { backbone: entry.name.into(), space, dataset: scene.into(), seed: 0, patience: None };
+                let cell = Cell {
+                    backbone: entry.name.into(),
+                    space,
+                    dataset: scene.into(),
+                    seed: 0,
+                    patience: None,
+                    anchors: Anchoring::Kmeans,
+                };
                 let config = match (cell.config(None), space) {
                     (Ok(config), _) => config,
                     // No Euclidean model of this backbone (the validator says so): no config.

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use et_train::Space;
+use et_train::{Anchoring, Space};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, RunArgs, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
@@ -59,6 +59,7 @@ pub fn run(args: &Args) -> Result<()> {
                         dataset: dataset.clone(),
                         seed,
                         patience: args.run.patience,
+                        anchors: Anchoring::Kmeans,
                     });
                 }
             }

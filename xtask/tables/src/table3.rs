@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use anyhow::Result;
-use et_train::Space;
+use et_train::{Anchoring, Space};
 
 use crate::cells::{Cell, RunArgs, check_backbones};
 use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
@@ -34,6 +34,7 @@ pub fn run(args: &Args) -> Result<()> {
                     dataset: dataset.into(),
                     seed,
                     patience: args.run.patience,
+                    anchors: Anchoring::Kmeans,
                 });
             }
         }

@@ -1,8 +1,9 @@
 //! Table 4: the SGCN ablation — the baseline, each step into ET space, and the anchors alone.
 //! Variants are defined in docs/ablations.md. Rows come from:
 //! - Baseline: the Euclidean SGCN cells (`sgcn-euclidean-<scene>-s<seed>`);
-//! - the intermediate models, ET input with Euclidean output ("+ Observed trajectory") and ET
-//!   output without anchors ("+ Predicted trajectory"): not built yet, listed as such;
+//! - + Observed trajectory (ET input, Euclidean output): not built yet, listed as such;
+//! - + Predicted trajectory (ET output, no anchors): the `sgcn-et-noanchors-<scene>-…` cells,
+//!   ET-SGCN with every anchor zero;
 //! - + Trajectory anchor: the ET-SGCN cells (Table 2's);
 //! - Euclidean anchor and ET anchor: no training — the 20 anchors of each pedestrian's group,
 //!   reconstructed in its frame with zero correction (reference §2.6: "without any refinement"),
@@ -15,10 +16,10 @@ use anyhow::{Context, Result};
 use et_anchors::{AnchorParams, AnchorSpace, KMeansAlgorithm};
 use et_data::Split;
 use et_model::EtState;
-use et_train::{Space, TrainConfig, load_split};
+use et_train::{Anchoring, Space, TrainConfig, load_split};
 use serde_json::{Value, json};
 
-use crate::cells::parse_kmeans;
+use crate::cells::{Cell, parse_kmeans};
 use crate::paper::{SCENES, TABLE4};
 use crate::provenance::provenance;
 use crate::table5::{AblationArgs, finish, report_tail, tolerance};
@@ -83,9 +84,17 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let ablation = &args.ablation;
     ablation.check()?;
     let started = Instant::now();
-    let (finished, missing) = ablation.cells()?;
-    let metric = |space: Space, dataset: &str| -> Option<[f64; 2]> {
-        let name = ablation.cell(space, dataset).name();
+    let (mut finished, mut missing) = ablation.cells()?;
+    let cells_dir = ablation.out_dir.join("cells");
+    for dataset in &ablation.datasets {
+        let cell = Cell { anchors: Anchoring::None, ..ablation.cell(Space::Et, dataset) };
+        match cell.finished(&cells_dir)? {
+            Some(record) => finished.push((cell, record)),
+            None => missing.push(cell.name()),
+        }
+    }
+    let metric = |space: Space, anchors: Anchoring, dataset: &str| -> Option<[f64; 2]> {
+        let name = Cell { anchors, ..ablation.cell(space, dataset) }.name();
         let (_, record) = finished.iter().find(|(c, _)| c.name() == name)?;
         Some([record["ade"].as_f64()?, record["fde"].as_f64()?])
     };
@@ -102,10 +111,10 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             json!({"euclidean_anchor": anchor[0], "et_anchor": anchor[1], "pedestrians": pedestrians}),
         );
         let row_values = [
-            metric(Space::Euclidean, dataset),
+            metric(Space::Euclidean, Anchoring::Kmeans, dataset),
             None,
-            None,
-            metric(Space::Et, dataset),
+            metric(Space::Et, Anchoring::None, dataset),
+            metric(Space::Et, Anchoring::Kmeans, dataset),
             Some(anchor[0]),
             Some(anchor[1]),
         ];
@@ -157,9 +166,9 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             delta += &(line + "\n");
         }
     }
-    md += "\n+ Observed trajectory (ET input, Euclidean output) and + Predicted trajectory (ET output, no \
-           anchors) are not built yet (docs/ablations.md defines them). Band: ±0.05 m for the Euclidean \
-           baseline, ±0.02 m otherwise.\n\n";
+    md += "\n+ Observed trajectory (ET input, Euclidean output) is not built yet; + Predicted trajectory is \
+           ET-SGCN with every anchor zero (`sgcn-et-noanchors-<scene>-…` cells; docs/ablations.md). Band: \
+           ±0.05 m for the Euclidean baseline, ±0.02 m otherwise.\n\n";
     md += &delta;
     let records: Vec<Value> = finished.iter().map(|(_, r)| r.clone()).collect();
     md += &report_tail(ablation, &records, &missing);
@@ -212,6 +221,6 @@ mod tests {
             assert!(row(&md, label)[1].starts_with(&format!("{ade:.3}/{fde:.3} / ")), "{:?}", row(&md, label));
         }
         assert!(md.contains("Quick check: only the first 4 test scenes"), "{md}");
-        assert_eq!(value["missing"], serde_json::json!([]));
+        assert_eq!(value["missing"], serde_json::json!(["stgcnn-et-noanchors-zara1-s3"]));
     }
 }

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{Space, Trained, load_trained};
+use et_train::{Anchoring, Space, Trained, load_trained};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, check_backbones, check_datasets, mean_std, space_name};
@@ -105,7 +105,14 @@ impl AblationArgs {
             (Space::Euclidean, Some(Patience(p))) => p,
             _ => self.patience,
         };
-        Cell { backbone: self.backbone.clone(), space, dataset: dataset.into(), seed: self.seed, patience }
+        Cell {
+            backbone: self.backbone.clone(),
+            space,
+            dataset: dataset.into(),
+            seed: self.seed,
+            patience,
+            anchors: Anchoring::Kmeans,
+        }
     }
 
     /// The finished cells asked for (with their `cell.json`) and the names of the others.
@@ -534,7 +541,14 @@ pub mod tests {
         ROOT.get_or_init(|| {
             let root = tempfile::tempdir().expect("tempdir");
             for space in SPACES {
-                let cell = Cell { backbone: "stgcnn".into(), space, dataset: "zara1".into(), seed: 3, patience: None };
+                let cell = Cell {
+                    backbone: "stgcnn".into(),
+                    space,
+                    dataset: "zara1".into(),
+                    seed: 3,
+                    patience: None,
+                    anchors: Anchoring::Kmeans,
+                };
                 tiny_cell(&root.path().join("cells"), &cell);
             }
             root
