@@ -38,6 +38,10 @@ pub struct TrainArgs {
     /// Always fit the ET state afresh, neither reading nor writing the cache.
     #[arg(long)]
     no_state_cache: bool,
+    /// Run CPU convolutions through oneDNN (libtorch's default); without it, libtorch's native
+    /// kernels, 1.4–2.6× faster for SGCN, Implicit and LB-EBM here (equal to float rounding).
+    #[arg(long)]
+    onednn: bool,
     #[command(flatten)]
     device: DeviceArg,
 }
@@ -132,6 +136,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
             "date_unix_s": std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         }),
         state_cache: (!args.no_state_cache).then(|| args.state_cache.clone()),
+        onednn: args.onednn,
     };
     let summary = train(&config, &args.dir, &options)?;
     let metric = match config.space {

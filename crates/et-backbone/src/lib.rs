@@ -28,6 +28,7 @@
 //! ```
 
 pub mod layers;
+pub mod runtime;
 
 use tch::Tensor;
 

@@ -64,6 +64,10 @@ pub struct RunOptions {
     pub provenance: Value,
     /// A folder of fitted ET states to reuse ([`StateCache`]); `None` always fits.
     pub state_cache: Option<PathBuf>,
+    /// Run CPU convolutions through oneDNN, libtorch's default. Off by default: libtorch's native
+    /// kernels train SGCN 2.6×, Implicit 1.7× and LB-EBM 1.4× faster here, to float rounding
+    /// ([`et_backbone::runtime`]). Recorded in the run's `invocations`.
+    pub onednn: bool,
 }
 
 impl Default for RunOptions {
@@ -76,6 +80,7 @@ impl Default for RunOptions {
             device: Device::Cpu,
             provenance: Value::Null,
             state_cache: None,
+            onednn: false,
         }
     }
 }
@@ -294,6 +299,7 @@ pub(crate) fn load_resumable(snapshot: &Path, vars: &mut VarStore, optimizer: &m
 /// NLL-based metric for the Euclidean baseline).
 pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<TrainSummary> {
     tch::set_num_threads(1);
+    et_backbone::runtime::set_onednn(options.onednn);
     let _lock = crate::lock::RunLock::acquire(dir)?;
     let phase = |what: String| {
         if options.progress {
@@ -465,7 +471,14 @@ fn run_epochs(
     let start_epoch = record.epochs_done;
     let mut best = record.best_val.unwrap_or(f64::INFINITY);
     if start_epoch < config.num_epochs && !config.stops_early(start_epoch, record.best_epoch) {
-        record.invocations.push(Invocation { first_epoch: start_epoch, by: options.provenance.clone() });
+        let by = match options.provenance.clone() {
+            Value::Object(mut by) => {
+                by.insert("onednn".into(), options.onednn.into());
+                Value::Object(by)
+            }
+            caller => serde_json::json!({"caller": caller, "onednn": options.onednn}),
+        };
+        record.invocations.push(Invocation { first_epoch: start_epoch, by });
     }
     let last_epoch = options.stop_after.map_or(config.num_epochs, |n| config.num_epochs.min(start_epoch + n));
     let (bar, steps_bar) = progress_bars(options.progress, config.num_epochs, start_epoch);
@@ -773,6 +786,8 @@ pub struct Trained {
 
 /// Loads a snapshot.
 pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
+    // Tested as trained by default: native convolution kernels (see `RunOptions::onednn`).
+    et_backbone::runtime::set_onednn(false);
     let dir = checkpoint::existing(dir).ok_or_else(|| Error::Checkpoint {
         path: dir.join("state.json"),
         message: "no checkpoint here (expected a folder with state.json and weights.safetensors)".into(),

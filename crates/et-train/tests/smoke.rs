@@ -152,7 +152,8 @@ fn without_anchors_every_prediction_starts_from_zero() {
     let trained = load_trained(&dir.path().join("best"), tch::Device::Cpu).expect("loads");
     assert_eq!(trained.config.anchors, Some(et_train::Anchoring::None));
     let record: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json")).expect("state")).expect("json");
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json")).expect("state"))
+            .expect("json");
     let state = et_train::et_state_from_json(&record["et_state"], dir.path()).expect("state");
     for anchors in [&state.anchors.moving, &state.anchors.stationary] {
         assert!(anchors.centers().iter().all(|&v| v == 0.0), "anchors are not zero");

@@ -31,6 +31,10 @@ pub struct Args {
     /// linfa, the files are named `epochs-<dataset>-kmeans-<name>`.
     #[arg(long, default_value = "linfa", value_parser = parse_kmeans)]
     kmeans: KMeansAlgorithm,
+    /// Run CPU convolutions through oneDNN, libtorch's default (the trainer's default is its native
+    /// kernels); the files are then named `…-onednn`.
+    #[arg(long)]
+    onednn: bool,
     /// Where the table goes (`<out_dir>/bench/epochs-<dataset>.{md,json}`).
     #[arg(long, default_value = "results")]
     out_dir: PathBuf,
@@ -64,7 +68,8 @@ pub fn run(args: &Args) -> Result<()> {
             let dir = tempfile::tempdir()?;
             let load_before = load_average();
             let started = Instant::now();
-            train(&config, dir.path(), &RunOptions::default()).with_context(|| backbone.clone())?;
+            let options = RunOptions { onednn: args.onednn, ..RunOptions::default() };
+            train(&config, dir.path(), &options).with_context(|| backbone.clone())?;
             let wall = started.elapsed().as_secs_f64();
             let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
             let epoch = &record["history"][0];
@@ -79,7 +84,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let mut md = format!(
-        "# One real epoch per backbone ({}, every training scene, 1 thread, {} k-means)\n\nProduced by `cargo xtask \
+        "# One real epoch per backbone ({}, every training scene, 1 thread, {} k-means, oneDNN {})\n\nProduced by `cargo xtask \
          bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
          in the given regime; validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
@@ -87,7 +92,8 @@ pub fn run(args: &Args) -> Result<()> {
          | backbone | regime | steps | init (s) | epoch (s) | validation (s) | wall (s) | load before → after |\n\
          |---|---|---|---|---|---|---|---|\n",
         args.dataset,
-        args.kmeans.name()
+        args.kmeans.name(),
+        if args.onednn { "on" } else { "off" }
     );
     for r in &rows {
         let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
@@ -107,12 +113,15 @@ pub fn run(args: &Args) -> Result<()> {
     }
     println!("{md}");
     let dir = args.out_dir.join("bench");
-    let value = json!({"rows": rows, "dataset": args.dataset, "kmeans": args.kmeans,
+    let value = json!({"rows": rows, "dataset": args.dataset, "kmeans": args.kmeans, "onednn": args.onednn,
         "provenance": provenance(0.0, json!({}))});
-    let name = match args.kmeans {
+    let mut name = match args.kmeans {
         KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
         other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),
     };
+    if args.onednn {
+        name += "-onednn";
+    }
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())
 }
