@@ -69,7 +69,8 @@ pub fn run(args: &Args) -> Result<()> {
     report(&args.run.cells_dir(), &args.run.out_dir, write)
 }
 
-/// Every finished cell of the given backbones on the five scenes, any seed, in name order.
+/// Every finished cell of the given backbones on the five scenes, any seed, in name order; the
+/// method's cells only (Table 4's ablation cells without anchors are not a backbone's result).
 pub fn finished_cells(cells_dir: &Path, backbones: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
     let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
@@ -77,10 +78,11 @@ pub fn finished_cells(cells_dir: &Path, backbones: &[&str]) -> Result<Vec<Value>
     names.sort();
     for name in names {
         let Ok(cell) = Cell::parse(&name) else { continue };
-        if backbones.contains(&cell.backbone.as_str()) && SCENES.contains(&cell.dataset.as_str()) {
-            if let Some(value) = cell.finished(cells_dir)? {
-                finished.push(value);
-            }
+        let wanted = backbones.contains(&cell.backbone.as_str())
+            && SCENES.contains(&cell.dataset.as_str())
+            && cell.anchors == Anchoring::Kmeans;
+        if let Some(value) = wanted.then(|| cell.finished(cells_dir)).transpose()?.flatten() {
+            finished.push(value);
         }
     }
     Ok(finished)
@@ -246,4 +248,21 @@ fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper
         _ => " |".to_string(),
     };
     line + "\n"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ablation_cells_without_anchors_are_not_the_backbones_results() {
+        let root = tempfile::tempdir().expect("tempdir");
+        for name in ["sgcn-et-univ-s0-p20", "sgcn-et-noanchors-univ-s0-p20"] {
+            let dir = root.path().join(name);
+            std::fs::create_dir_all(&dir).expect("mkdir");
+            std::fs::write(dir.join("cell.json"), format!("{{\"name\": \"{name}\"}}")).expect("write");
+        }
+        let finished = finished_cells(root.path(), &["sgcn"]).expect("reads");
+        assert_eq!(finished, vec![serde_json::json!({"name": "sgcn-et-univ-s0-p20"})]);
+    }
 }
