@@ -73,7 +73,8 @@ impl FromStr for Split {
     }
 }
 
-/// SDD: scale of the author's loader hint ("divide by 20"), used to express `static_dist` in pixels.
+/// SDD: the author's loader hint (EigenTrajectory issues #5 and #7): "divide by 20", since SDD is
+/// in pixels; see [`Dataset::model_scale`].
 const PIXEL_SCALE: f64 = 20.0;
 /// Fraction of each SDD training recording's frame range that stays in train; the rest is val.
 pub const SDD_TRAIN_FRACTION: f64 = 0.8;
@@ -111,6 +112,19 @@ impl Dataset {
         match self {
             Dataset::Sdd | Dataset::Gcs => "px",
             _ => "m",
+        }
+    }
+
+    /// What the models see is the data divided by this: 20 on SDD and GCS, 1 on ETH/UCY.
+    ///
+    /// The author trains on SDD with its pixel coordinates divided by 20 and reports ADE/FDE in
+    /// pixels (EigenTrajectory issues #5 and #7); GCS, in pixels too and never described, gets the
+    /// same. The data here stay in their own unit ([`Dataset::unit`]): the trainer divides what
+    /// it trains on and what a model is given, and multiplies the predictions back.
+    pub fn model_scale(self) -> f64 {
+        match self {
+            Dataset::Sdd | Dataset::Gcs => PIXEL_SCALE,
+            _ => 1.0,
         }
     }
 

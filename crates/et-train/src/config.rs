@@ -163,7 +163,8 @@ pub struct TrainConfig {
     pub traj_dim: usize,
     /// ET rank.
     pub k: usize,
-    /// Moving/static threshold per step; `None` takes the dataset's.
+    /// Moving/static threshold per step, in the model's units (the data's ÷
+    /// `Dataset::model_scale`); `None` takes the dataset's.
     pub static_dist: Option<f64>,
     /// Unused by the reference.
     pub obs_svd: bool,
@@ -436,9 +437,10 @@ impl TrainConfig {
         self.dataset.parse().expect("validated")
     }
 
-    /// `static_dist`, or the dataset's official value.
+    /// `static_dist`, or the dataset's official value, in the model's units (the data's divided
+    /// by `Dataset::model_scale`: 0.326 on SDD and GCS, as the author's loader has it).
     pub fn static_dist(&self) -> f64 {
-        self.static_dist.unwrap_or_else(|| self.dataset().static_dist())
+        self.static_dist.unwrap_or_else(|| self.dataset().static_dist() / self.dataset().model_scale())
     }
 
     /// Whether a run with `epochs_done` epochs whose best was `best_epoch` stops here under

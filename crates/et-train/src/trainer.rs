@@ -133,6 +133,19 @@ pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> R
     Ok(data)
 }
 
+/// `data` in the model's units: every coordinate divided by `scale`, the dataset's
+/// `model_scale` (20 on SDD and GCS, where the author trains on pixels ÷ 20; on ETH/UCY the
+/// scale is 1 and the data are left exactly as they are).
+pub fn to_model_units(mut data: SplitData, scale: f64) -> SplitData {
+    if scale != 1.0 {
+        for scene in &mut data.scenes {
+            scene.obs /= scale;
+            scene.fut /= scale;
+        }
+    }
+    data
+}
+
 /// The model a config describes — the registry's backbone `config.baseline` with
 /// `config.backbone_config()` sizes — with its weights in `vars`, initialised from the config's
 /// seed (under the process-wide generator lock, so concurrent runs cannot disturb each other).
@@ -307,8 +320,9 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
         }
     };
     let started = Instant::now();
-    let train_data = load_split(config, Split::Train, options.scene_limit)?;
-    let val_data = load_split(config, Split::Val, options.scene_limit)?;
+    let scale = config.dataset().model_scale();
+    let train_data = to_model_units(load_split(config, Split::Train, options.scene_limit)?, scale);
+    let val_data = to_model_units(load_split(config, Split::Val, options.scene_limit)?, scale);
     phase(format!(
         "loaded {} train and {} val scenes of {} in {:.1} s",
         train_data.scenes.len(),
@@ -695,12 +709,16 @@ pub struct ScenePrediction {
     ///
     /// [`metrics`]: ScenePrediction::metrics
     pub protocol: Option<ProtocolMetrics>,
+    /// The collision distance in the data's unit: the reference's 0.2 in the model's units
+    /// (0.2 m on ETH/UCY; 4 px on SDD and GCS, whose models see pixels ÷ 20).
+    pub collision_distance: f64,
 }
 
 impl ScenePrediction {
-    /// Its test metrics per pedestrian (collisions within the reference's 0.2 m).
+    /// Its test metrics per pedestrian, in the data's unit (collisions within
+    /// [`collision_distance`](Self::collision_distance)).
     pub fn metrics(&self) -> Result<PedMetrics> {
-        Ok(PedMetrics::of_scene(self.pred.view(), self.fut.view(), COLLISION_DISTANCE)?)
+        Ok(PedMetrics::of_scene(self.pred.view(), self.fut.view(), self.collision_distance)?)
     }
 
     /// The metrics of its non-linear pedestrians only (Table 5's NL), as the reference
@@ -881,13 +899,14 @@ impl Trained {
                         fut: scene.fut.clone(),
                         nonlinear: scene.nonlinear.clone(),
                         noisy_obs,
+                        collision_distance: COLLISION_DISTANCE * self.config.dataset().model_scale(),
                     })
                 })
                 .collect()
         })
     }
 
-    /// S futures of each pedestrian of one scene, in world coordinates. The Euclidean baselines
+    /// S futures of each pedestrian of one scene, in world coordinates (the data's unit). The Euclidean baselines
     /// sample from libtorch's global generator (seed it with `tch::manual_seed` to repeat a draw).
     ///
     /// # Shapes
@@ -906,6 +925,9 @@ impl Trained {
         obs: ndarray::ArrayView3<f64>,
         fut: Option<ndarray::ArrayView3<f64>>,
     ) -> Result<(ndarray::Array4<f64>, Option<ProtocolMetrics>)> {
+        let scale = self.config.dataset().model_scale();
+        let (obs, fut) = (obs.mapv(|v| v / scale), fut.map(|f| f.mapv(|v| v / scale)));
+        let (obs, fut) = (obs.view(), fut.as_ref().map(|f| f.view()));
         let n = obs.shape()[0] as i64;
         let (futures, protocol) = match &self.model {
             TrainedModel::Et(model) => {
@@ -918,7 +940,12 @@ impl Trained {
                 (forecast.futures, forecast.protocol)
             }
         };
-        let futures = to_array4(&futures.to_kind(Kind::Float));
+        let futures = to_array4(&futures.to_kind(Kind::Float)) * scale;
+        let protocol = protocol.map(|p| ProtocolMetrics {
+            ade: p.ade.iter().map(|v| v * scale).collect(),
+            fde: p.fde.iter().map(|v| v * scale).collect(),
+            ..p
+        });
         if futures.iter().any(|v| !v.is_finite()) {
             let largest = obs.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             return Err(Error::Config(format!(

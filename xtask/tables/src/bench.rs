@@ -8,10 +8,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use et_anchors::KMeansAlgorithm;
-use et_train::{Batching, RunOptions, TrainConfig, train};
+use et_train::{Batching, RunOptions, Space, TrainConfig, train};
 use serde_json::{Value, json};
 
-use crate::cells::{check_backbones, parse_kmeans};
+use crate::cells::{check_backbones, parse_kmeans, parse_spaces, space_name};
 use crate::files::write_file_atomic;
 use crate::provenance::provenance;
 
@@ -24,6 +24,10 @@ pub struct Args {
     /// The dataset whose training split is timed.
     #[arg(long, default_value = "eth")]
     dataset: String,
+    /// `et` (the ET bridges) or `euclidean` (the original models, by their recipes; each has one
+    /// batching of its own, so `--both-regimes` applies to ET only).
+    #[arg(long, default_value = "et")]
+    space: String,
     /// Time both batching regimes, not only each backbone's reference one.
     #[arg(long)]
     both_regimes: bool,
@@ -51,20 +55,24 @@ fn load_average() -> Value {
 /// Times each backbone and writes the table.
 pub fn run(args: &Args) -> Result<()> {
     check_backbones(&args.backbone)?;
+    let space = match parse_spaces(&args.space)?[..] {
+        [space] => space,
+        _ => anyhow::bail!("--space {:?}: bench one space at a time (et or euclidean)", args.space),
+    };
     let mut rows = Vec::new();
     for backbone in &args.backbone {
         let reference = et_registry::entry(backbone)?.regime;
-        let regimes = if args.both_regimes { vec![Batching::Sequenced, Batching::Collated] } else { vec![reference] };
+        let regimes: Vec<Option<Batching>> = match space {
+            Space::Euclidean => vec![None],
+            Space::Et if args.both_regimes => vec![Some(Batching::Sequenced), Some(Batching::Collated)],
+            Space::Et => vec![Some(reference)],
+        };
         for batching in regimes {
-            let config = TrainConfig {
-                dataset: args.dataset.clone(),
-                baseline: backbone.clone(),
-                num_epochs: 1,
-                batching: Some(batching),
-                kmeans: Some(args.kmeans),
-                ..TrainConfig::default()
-            }
-            .validated()?;
+            let config = match space {
+                Space::Et => TrainConfig { dataset: args.dataset.clone(), batching, kmeans: Some(args.kmeans), ..TrainConfig::default() },
+                Space::Euclidean => TrainConfig::euclidean(&args.dataset, backbone)?,
+            };
+            let config = TrainConfig { baseline: backbone.clone(), num_epochs: 1, ..config }.validated()?;
             let dir = tempfile::tempdir()?;
             let load_before = load_average();
             let started = Instant::now();
@@ -74,7 +82,8 @@ pub fn run(args: &Args) -> Result<()> {
             let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
             let epoch = &record["history"][0];
             let row = json!({
-                "backbone": backbone, "batching": batching, "reference_regime": batching == reference,
+                "backbone": backbone, "space": space_name(space), "batching": batching,
+                "reference_regime": batching.is_none_or(|b| b == reference),
                 "init_seconds": record["init_seconds"], "train_seconds": epoch["train_seconds"],
                 "val_seconds": epoch["val_seconds"], "steps": epoch["steps"], "wall_seconds": wall,
                 "load_before": load_before, "load_after": load_average(),
@@ -84,14 +93,15 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let mut md = format!(
-        "# One real epoch per backbone ({}, every training scene, 1 thread, {} k-means, oneDNN {})\n\nProduced by `cargo xtask \
-         bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
-         in the given regime; validation = one pass over the val split; wall = the whole `train` call \
+        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {})\n\nProduced by \
+         `cargo xtask bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
+         in the given regime (Euclidean: the original's own batching and recipe); validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
          before and after each run.\n\n\
          | backbone | regime | steps | init (s) | epoch (s) | validation (s) | wall (s) | load before → after |\n\
          |---|---|---|---|---|---|---|---|\n",
         args.dataset,
+        space_name(space),
         args.kmeans.name(),
         if args.onednn { "on" } else { "off" }
     );
@@ -100,7 +110,7 @@ pub fn run(args: &Args) -> Result<()> {
         md += &format!(
             "| {} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
             r["backbone"].as_str().unwrap_or(""),
-            r["batching"].as_str().unwrap_or(""),
+            r["batching"].as_str().unwrap_or("original's"),
             if r["reference_regime"] == true { " (reference)" } else { "" },
             r["steps"],
             seconds("init_seconds"),
@@ -113,12 +123,15 @@ pub fn run(args: &Args) -> Result<()> {
     }
     println!("{md}");
     let dir = args.out_dir.join("bench");
-    let value = json!({"rows": rows, "dataset": args.dataset, "kmeans": args.kmeans, "onednn": args.onednn,
+    let value = json!({"rows": rows, "dataset": args.dataset, "space": space_name(space), "kmeans": args.kmeans, "onednn": args.onednn,
         "provenance": provenance(0.0, json!({}))});
     let mut name = match args.kmeans {
         KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
         other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),
     };
+    if space == Space::Euclidean {
+        name += "-euclidean";
+    }
     if args.onednn {
         name += "-onednn";
     }

@@ -86,7 +86,7 @@ pub struct Cell {
     pub backbone: String,
     /// ET or the original model.
     pub space: Space,
-    /// eth … zara2.
+    /// eth … zara2, sdd, gcs.
     pub dataset: String,
     /// Training seed.
     pub seed: u64,
@@ -188,6 +188,12 @@ impl Cell {
         config.patience = self.patience;
         if self.anchors == Anchoring::None {
             config.anchors = Some(Anchoring::None);
+        }
+        // Cells on SDD and GCS are a family of their own, begun after the k-means of
+        // scikit-learn's algorithm landed: they use it (the reference's), not linfa's, which the
+        // ETH/UCY cells were fitted with.
+        if crate::paper::PIXEL_DATASETS.contains(&self.dataset.as_str()) {
+            config.kmeans = Some(et_anchors::KMeansAlgorithm::Sklearn);
         }
         if let Some(epochs) = epochs {
             config.num_epochs = epochs;

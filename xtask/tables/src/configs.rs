@@ -11,7 +11,8 @@ use et_train::{Anchoring, Space, TrainConfig};
 
 use crate::cells::{Cell, space_name};
 use crate::files::write_file_atomic;
-use crate::paper::SCENES;
+use crate::paper::{PIXEL_DATASETS, SCENES};
+use crate::table2::TABLE2_BACKBONES;
 
 /// Options of `cargo xtask configs`.
 #[derive(clap::Args)]
@@ -29,7 +30,7 @@ pub struct Args {
 const SPACES: [Space; 2] = [Space::Et, Space::Euclidean];
 
 /// Every config, by file name (`<backbone>-<space>-<scene>.json`): each registered backbone on
-/// each scene of Tables 2 and 3, in ET space and, where the trainer has that backbone's original
+/// each ETH/UCY scene of Tables 2 and 3, and each Table 2 backbone on SDD and GCS, in ET space and, where the trainer has that backbone's original
 /// model (its config validates), in Euclidean space. Seed 0, no early stopping, the recipe's
 /// epochs: the cell `<backbone>-<space>-<scene>-s0`'s config exactly (the `config` its
 /// `cell.json` records).
@@ -37,7 +38,8 @@ pub fn generate() -> Result<BTreeMap<String, TrainConfig>> {
     let mut configs = BTreeMap::new();
     for entry in et_registry::BACKBONES {
         for space in SPACES {
-            for scene in SCENES {
+            let pixels = if TABLE2_BACKBONES.contains(&entry.name) { &PIXEL_DATASETS[..] } else { &[] };
+            for &scene in SCENES.iter().chain(pixels) {
                 let cell = Cell {
                     backbone: entry.name.into(),
                     space,
@@ -167,7 +169,8 @@ mod tests {
     fn every_backbone_has_et_configs_and_a_stale_folder_is_named_file_by_file() {
         let configs = generate().expect("generates");
         for entry in et_registry::BACKBONES {
-            for scene in SCENES {
+            let pixels = if TABLE2_BACKBONES.contains(&entry.name) { &PIXEL_DATASETS[..] } else { &[] };
+            for &scene in SCENES.iter().chain(pixels) {
                 assert!(configs.contains_key(&format!("{}-et-{scene}.json", entry.name)), "{} {scene}", entry.name);
             }
         }

@@ -4,10 +4,23 @@
 /// The ETH/UCY scenes, in the paper's column order.
 pub const SCENES: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
 
+/// The pixel datasets of Table 2, after the ETH/UCY AVG row.
+pub const PIXEL_DATASETS: [&str; 2] = ["sdd", "gcs"];
+
+/// How far our ADE and FDE may be from the paper's: the acceptance band of the reproduction,
+/// ±0.02 m in ET space and ±0.05 m in Euclidean space on ETH/UCY, ±0.5 px in both on SDD and GCS.
+pub fn tolerance(space: &str, dataset: &str) -> f64 {
+    match (PIXEL_DATASETS.contains(&dataset), space) {
+        (true, _) => 0.5,
+        (false, "et") => 0.02,
+        (false, _) => 0.05,
+    }
+}
+
 /// One scene row of Table 2 for one backbone: Euclidean and ET `[ADE, FDE, TCC, COL]` and the
 /// printed Gain (in %, as printed: computed from unrounded FDEs).
 pub struct Table2Row {
-    /// `eth` … `zara2`, or `avg`.
+    /// `eth` … `zara2`, `avg` (of those five), `sdd` or `gcs`.
     pub scene: &'static str,
     /// The original model.
     pub euclidean: [f64; 4],
@@ -21,39 +34,48 @@ const fn row(scene: &'static str, euclidean: [f64; 4], et: [f64; 4], gain: f64) 
     Table2Row { scene, euclidean, et, gain }
 }
 
-/// Table 2 on ETH/UCY (five scenes and AVG) for each backbone it has.
-pub fn table2(backbone: &str) -> Option<&'static [Table2Row; 6]> {
-    const STGCNN: [Table2Row; 6] = [
+/// Table 2 for each backbone it has: the five ETH/UCY scenes (metres), their AVG, then SDD and
+/// GCS (pixels).
+pub fn table2(backbone: &str) -> Option<&'static [Table2Row; 8]> {
+    const STGCNN: [Table2Row; 8] = [
         row("eth", [0.650, 1.097, 0.510, 1.804], [0.365, 0.582, 0.471, 1.050], 46.9),
         row("hotel", [0.496, 0.858, 0.270, 3.936], [0.147, 0.220, 0.272, 1.700], 74.3),
         row("univ", [0.441, 0.798, 0.637, 9.691], [0.246, 0.427, 0.751, 8.548], 46.5),
         row("zara1", [0.341, 0.532, 0.710, 2.528], [0.217, 0.393, 0.808, 1.396], 26.1),
         row("zara2", [0.305, 0.482, 0.394, 7.150], [0.168, 0.290, 0.645, 6.212], 39.7),
         row("avg", [0.447, 0.753, 0.504, 5.022], [0.229, 0.383, 0.589, 3.781], 49.2),
+        row("sdd", [20.76, 33.18, 0.471, 0.679], [8.11, 13.35, 0.578, 0.541], 59.8),
+        row("gcs", [14.72, 23.87, 0.698, 3.921], [8.45, 14.49, 0.834, 3.354], 39.3),
     ];
-    const SGCN: [Table2Row; 6] = [
+    const SGCN: [Table2Row; 8] = [
         row("eth", [0.567, 0.997, 0.545, 1.686], [0.360, 0.565, 0.438, 1.160], 43.3),
         row("hotel", [0.308, 0.533, 0.295, 2.523], [0.131, 0.210, 0.269, 1.752], 60.7),
         row("univ", [0.374, 0.668, 0.689, 6.846], [0.244, 0.428, 0.791, 8.362], 35.9),
         row("zara1", [0.285, 0.508, 0.746, 0.791], [0.200, 0.347, 0.841, 1.147], 31.6),
         row("zara2", [0.225, 0.422, 0.491, 2.234], [0.153, 0.261, 0.611, 5.892], 38.1),
         row("avg", [0.352, 0.626, 0.553, 2.816], [0.218, 0.362, 0.590, 3.663], 42.1),
+        row("sdd", [11.42, 18.96, 0.570, 4.450], [8.05, 13.25, 0.582, 0.541], 30.1),
+        row("gcs", [11.18, 20.65, 0.777, 1.450], [7.86, 13.38, 0.849, 3.145], 35.2),
     ];
-    const PECNET: [Table2Row; 6] = [
+    const PECNET: [Table2Row; 8] = [
         row("eth", [0.610, 1.073, 0.596, 3.076], [0.365, 0.572, 0.580, 1.215], 46.7),
         row("hotel", [0.222, 0.390, 0.335, 5.689], [0.132, 0.211, 0.298, 1.192], 45.9),
         row("univ", [0.335, 0.558, 0.752, 3.804], [0.244, 0.432, 0.765, 8.310], 22.6),
         row("zara1", [0.250, 0.448, 0.808, 2.993], [0.195, 0.348, 0.828, 0.996], 22.4),
         row("zara2", [0.186, 0.332, 0.596, 4.910], [0.143, 0.250, 0.628, 2.817], 24.8),
         row("avg", [0.321, 0.560, 0.617, 4.094], [0.216, 0.362, 0.620, 2.906], 35.3),
+        row("sdd", [9.97, 15.89, 0.647, 1.444], [8.12, 13.10, 0.575, 2.970], 17.6),
+        row("gcs", [17.08, 29.30, 0.708, 2.866], [7.42, 12.49, 0.888, 2.970], 57.4),
     ];
-    const AGENTFORMER: [Table2Row; 6] = [
+    const AGENTFORMER: [Table2Row; 8] = [
         row("eth", [0.456, 0.797, 0.594, 1.105], [0.362, 0.568, 0.487, 1.105], 28.7),
         row("hotel", [0.142, 0.222, 0.363, 0.579], [0.147, 0.222, 0.267, 1.866], -0.1),
         row("univ", [0.254, 0.454, 0.775, 4.636], [0.244, 0.430, 0.747, 8.416], 5.4),
         row("zara1", [0.176, 0.303, 0.839, 0.235], [0.216, 0.397, 0.808, 1.416], -31.1),
         row("zara2", [0.141, 0.237, 0.565, 1.186], [0.166, 0.290, 0.731, 6.010], -22.1),
         row("avg", [0.234, 0.403, 0.627, 1.548], [0.227, 0.381, 0.608, 3.763], 5.3),
+        row("sdd", [8.68, 14.92, 0.608, 0.379], [8.10, 13.43, 0.590, 0.562], 10.0),
+        row("gcs", [10.18, 16.91, 0.840, 2.319], [8.41, 14.56, 0.889, 3.263], 13.9),
     ];
     match backbone {
         "stgcnn" => Some(&STGCNN),

@@ -1,4 +1,4 @@
-//! Table 2: each backbone in Euclidean and in ET space on ETH/UCY. Every (backbone, space,
+//! Table 2: each backbone in Euclidean and in ET space on ETH/UCY (metres), SDD and GCS (pixels). Every (backbone, space,
 //! dataset, seed) is a cell under `results/cells/`, trained resumably; finished cells are skipped.
 //! The report covers every Table 2 backbone and every finished seed on disk, whatever this
 //! invocation trained.
@@ -12,7 +12,7 @@ use serde_json::{Value, json};
 
 use crate::cells::{Cell, RunArgs, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
 use crate::files::write_file_atomic;
-use crate::paper::{self, SCENES};
+use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
 use crate::provenance::provenance;
 
 /// Options of `cargo xtask reproduce table2`.
@@ -21,7 +21,8 @@ pub struct Args {
     /// Backbones to train, comma-separated (stgcnn, sgcn, pecnet, agentformer).
     #[arg(long, value_delimiter = ',', default_value = "stgcnn")]
     backbone: Vec<String>,
-    /// Scenes, comma-separated.
+    /// Datasets, comma-separated (the report always shows all seven: eth, hotel, univ, zara1,
+    /// zara2, sdd, gcs).
     #[arg(long, value_delimiter = ',', default_value = "eth,hotel,univ,zara1,zara2")]
     datasets: Vec<String>,
     /// et, euclidean or both.
@@ -31,14 +32,8 @@ pub struct Args {
     run: RunArgs,
 }
 
-/// How far our ADE and FDE may be from the paper's (metres): the acceptance band of the
-/// reproduction in each space.
-fn tolerance(space: &str) -> f64 {
-    if space == "et" { 0.02 } else { 0.05 }
-}
-
 /// The backbones of the paper's Table 2, in its order.
-const TABLE2_BACKBONES: [&str; 4] = ["stgcnn", "sgcn", "pecnet", "agentformer"];
+pub const TABLE2_BACKBONES: [&str; 4] = ["stgcnn", "sgcn", "pecnet", "agentformer"];
 
 /// Trains every missing cell asked for, then prints and writes the table.
 pub fn run(args: &Args) -> Result<()> {
@@ -69,9 +64,9 @@ pub fn run(args: &Args) -> Result<()> {
     report(&args.run.cells_dir(), &args.run.out_dir, write)
 }
 
-/// Every finished cell of the given backbones on the five scenes, any seed, in name order; the
+/// Every finished cell of the given backbones on the given datasets, any seed, in name order; the
 /// method's cells only (Table 4's ablation cells without anchors are not a backbone's result).
-pub fn finished_cells(cells_dir: &Path, backbones: &[&str]) -> Result<Vec<Value>> {
+pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
     let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
     let mut names: Vec<String> = entries.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect();
@@ -79,7 +74,7 @@ pub fn finished_cells(cells_dir: &Path, backbones: &[&str]) -> Result<Vec<Value>
     for name in names {
         let Ok(cell) = Cell::parse(&name) else { continue };
         let wanted = backbones.contains(&cell.backbone.as_str())
-            && SCENES.contains(&cell.dataset.as_str())
+            && datasets.contains(&cell.dataset.as_str())
             && cell.anchors == Anchoring::Kmeans;
         if let Some(value) = wanted.then(|| cell.finished(cells_dir)).transpose()?.flatten() {
             finished.push(value);
@@ -165,13 +160,15 @@ pub fn cells_table(finished: &[Value]) -> String {
 }
 
 fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
-    let finished = finished_cells(cells_dir, &TABLE2_BACKBONES)?;
+    let datasets: Vec<&str> = SCENES.iter().chain(&PIXEL_DATASETS).copied().collect();
+    let finished = finished_cells(cells_dir, &TABLE2_BACKBONES, &datasets)?;
     let data = Finished::new(&finished);
     let mut md = String::from(
-        "# Table 2: ours beside the paper's (ETH/UCY)\n\nEach cell: ours (± std over seeds when several) / paper. \
-         Gain = FDE improvement of ET over Euclidean. Δ = ours − paper for ADE and FDE; ✓ within the \
-         acceptance band (±0.02 m in ET space, ±0.05 m in Euclidean space). AVG = mean of the five \
-         scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
+        "# Table 2: ours beside the paper's (ETH/UCY, SDD, GCS)\n\nEach cell: ours (± std over seeds when several) / paper. \
+         ADE and FDE in metres on ETH/UCY, in pixels on SDD and GCS (docs/pixels.md). Gain = FDE \
+         improvement of ET over Euclidean. Δ = ours − paper for ADE and FDE; ✓ within the acceptance \
+         band (ETH/UCY: ±0.02 m in ET space, ±0.05 m in Euclidean space; SDD, GCS: ±0.5 px). AVG = \
+         mean of the five ETH/UCY scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
          scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
          docs/early-stopping.md), not the reference's 256 epochs. The Euclidean PECNet† is reported \
          by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
@@ -219,15 +216,18 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
     write_file_atomic(&path.with_extension("md"), md.as_bytes())
 }
 
-/// One scene × space line of a backbone's section.
+/// One scene × space line of a backbone's section (ADE and FDE with three decimals in metres,
+/// two in pixels, as the paper prints them).
 fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper: &[f64; 4], gain: f64) -> String {
     let mark = if data.early_stopped(backbone, ds, space) { " ‡" } else { "" };
     let mut line = format!("| {}{mark} | {space} |", ds.to_uppercase());
+    let decimals = |metric: usize| if metric < 2 && PIXEL_DATASETS.contains(&ds) { 2 } else { 3 };
     for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
+        let d = decimals(i);
         line += &match data.metric(backbone, ds, space, m) {
-            Some((mean, std, n)) if n > 1 => format!(" {mean:.3} ± {std:.3} / {:.3} |", paper[i]),
-            Some((mean, _, _)) => format!(" {mean:.3} / {:.3} |", paper[i]),
-            None => format!(" — / {:.3} |", paper[i]),
+            Some((mean, std, n)) if n > 1 => format!(" {mean:.d$} ± {std:.d$} / {:.d$} |", paper[i]),
+            Some((mean, _, _)) => format!(" {mean:.d$} / {:.d$} |", paper[i]),
+            None => format!(" — / {:.d$} |", paper[i]),
         };
     }
     line += &if space == "et" {
@@ -238,7 +238,7 @@ fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper
     } else {
         " |".to_string()
     };
-    let band = tolerance(space);
+    let band = tolerance(space, ds);
     line += &match (data.metric(backbone, ds, space, "ade"), data.metric(backbone, ds, space, "fde")) {
         (Some(a), Some(f)) => {
             let (da, df) = (a.0 - paper[0], f.0 - paper[1]);
@@ -262,7 +262,7 @@ mod tests {
             std::fs::create_dir_all(&dir).expect("mkdir");
             std::fs::write(dir.join("cell.json"), format!("{{\"name\": \"{name}\"}}")).expect("write");
         }
-        let finished = finished_cells(root.path(), &["sgcn"]).expect("reads");
+        let finished = finished_cells(root.path(), &["sgcn"], &SCENES).expect("reads");
         assert_eq!(finished, vec![serde_json::json!({"name": "sgcn-et-univ-s0-p20"})]);
     }
 }

@@ -45,7 +45,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
     let backbones: Vec<&str> = TABLE3_ET.iter().map(|(b, _)| *b).collect();
-    let finished = finished_cells(cells_dir, &backbones)?;
+    let finished = finished_cells(cells_dir, &backbones, &SCENES)?;
     let finished: Vec<_> = finished.into_iter().filter(|c| c["space"] == "et").collect();
     let data = Finished::new(&finished);
     let mut md = String::from(

@@ -20,9 +20,9 @@ use et_train::{Anchoring, Space, TrainConfig, load_split};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, parse_kmeans};
-use crate::paper::{SCENES, TABLE4};
+use crate::paper::{SCENES, TABLE4, tolerance};
 use crate::provenance::provenance;
-use crate::table5::{AblationArgs, finish, report_tail, tolerance};
+use crate::table5::{AblationArgs, finish, report_tail};
 
 /// Options of `cargo xtask reproduce table4`.
 #[derive(clap::Args)]
@@ -154,7 +154,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             line += &match value {
                 Some([a, f]) => {
                     any = true;
-                    let band = tolerance(if row.label == "Baseline" { "euclidean" } else { "et" });
+                    let band = tolerance(if row.label == "Baseline" { "euclidean" } else { "et" }, scene);
                     let mark = if (a - pa).abs() <= band && (f - pf).abs() <= band { "✓" } else { "✗" };
                     format!(" {:+.3}/{:+.3} {mark} |", a - pa, f - pf)
                 }

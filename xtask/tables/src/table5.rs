@@ -17,7 +17,7 @@ use serde_json::{Value, json};
 
 use crate::cells::{Cell, check_backbones, check_datasets, mean_std, space_name};
 use crate::files::write_file_atomic;
-use crate::paper::{self, AblationRow, SCENES};
+use crate::paper::{self, AblationRow, SCENES, tolerance};
 use crate::provenance::provenance;
 use crate::table2::cells_table;
 
@@ -73,12 +73,6 @@ pub struct AblationArgs {
     /// Where the cells are read from (`<out-dir>/cells`, never written) and the table goes.
     #[arg(long, default_value = "results")]
     pub out_dir: PathBuf,
-}
-
-/// The acceptance band of the reproduction (metres): ±0.02 in ET space, ±0.05 in Euclidean
-/// space, as in Table 2.
-pub fn tolerance(space: &str) -> f64 {
-    if space == "et" { 0.02 } else { 0.05 }
 }
 
 /// The two spaces in the paper's row order.
@@ -302,7 +296,7 @@ pub fn grid_markdown(grid: &Grid, rows: &dyn Fn(&str) -> Vec<Row>, datasets: &[S
                     (Some(v), Some(p)) => {
                         let [a, f] = summary(v);
                         let (da, df) = (a.0 - p.0, f.0 - p.1);
-                        let band = tolerance(space);
+                        let band = tolerance(space, scene);
                         let mark = if row.indicative {
                             "·"
                         } else if da.abs() <= band && df.abs() <= band {
