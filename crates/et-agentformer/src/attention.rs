@@ -7,6 +7,11 @@
 //! (`(H, N, Tq, Tk)`, N times fewer products than the dense `q_self k_selfᵀ`) and writes it onto
 //! that diagonal of the dense `q kᵀ`. Selecting by `M` gives the same values as the official
 //! blend (`x·1 + y·0 = x` for finite logits) and the same gradients.
+//!
+//! Every call carries a leading batch axis B (the original's: the samples of one scene; 1 in the
+//! ET bridge), and keys of batch 1 broadcast over it, so one memory serves all samples. For
+//! incremental decoding the keys can be computed once ([`AgentAwareAttention::keys`]) and grown
+//! step by step ([`AgentAwareAttention::step`]).
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -72,6 +77,79 @@ impl AgentAwareAttention {
         x.linear(&weight.narrow(0, start, len), Some(bias.narrow(0, start, len)))
     }
 
+    /// `(B, L, D)` → `(B, H, L, d)`: one batched product over the heads.
+    fn split(&self, x: &Tensor) -> Tensor {
+        let size = x.size();
+        x.view([size[0], size[1], self.heads, size[2] / self.heads]).transpose(1, 2)
+    }
+
+    /// q and q_self of `query`, scaled by 1/√d, split into heads.
+    fn queries(&self, query: &Tensor) -> (Tensor, Tensor) {
+        let dim = query.size()[2];
+        let scaling = ((dim / self.heads) as f64).powf(-0.5);
+        let q = Self::project(query, &self.in_proj_weight, &self.in_proj_bias, 0, dim);
+        let q_self = Self::project(query, &self.in_proj_weight_self, &self.in_proj_bias_self, 0, dim);
+        (self.split(&(q * scaling)), self.split(&(q_self * scaling)))
+    }
+
+    /// k, v and k_self of `source`, split into heads: what a later query attends to, computed
+    /// once (the cross-attention memory of a whole decode, or one decoder step's new tokens).
+    ///
+    /// # Shapes
+    /// `source`: `(B, Lk, D)` → each `(B, H, Lk, d)`.
+    pub(crate) fn keys(&self, source: &Tensor) -> Keys {
+        let dim = source.size()[2];
+        let kv = Self::project(source, &self.in_proj_weight, &self.in_proj_bias, dim, 2 * dim).chunk(2, -1);
+        let k_self = Self::project(source, &self.in_proj_weight_self, &self.in_proj_bias_self, dim, dim);
+        Keys { k: self.split(&kv[0]), v: self.split(&kv[1]), k_self: self.split(&k_self) }
+    }
+
+    /// Attention of every query of `query` on all of `keys`, then `out_proj`. `keys` of batch 1
+    /// broadcast over the queries' batch (one memory for all samples).
+    ///
+    /// # Shapes
+    /// `query`: `(B, Tq·N, D)`, `keys`: `(B or 1, H, Tk·N, d)` → `(B, Tq·N, D)`.
+    pub(crate) fn attend_keys(&self, query: &Tensor, keys: &Keys, agents: i64, train: bool) -> Tensor {
+        let (q, q_self) = self.queries(query);
+        let heads = Heads {
+            q,
+            k: keys.k.shallow_clone(),
+            v: keys.v.shallow_clone(),
+            q_self,
+            k_self: keys.k_self.shallow_clone(),
+        };
+        self.output(&self.attend(&heads, agents, train).0)
+    }
+
+    /// One incremental step of the decoder's block-causal self-attention (KV caching): the new
+    /// step's N tokens attend to the cached keys of the earlier steps and to their own, and their
+    /// keys join the cache. Block-causal attention lets no earlier token see a later one, so
+    /// this equals the new block of a full re-encoding whenever the earlier blocks' inputs are
+    /// unchanged and dropout is off.
+    ///
+    /// # Shapes
+    /// `x`: `(B, N, D)`, `cache`: `(B, H, t·N, d)` each (`None` at t = 0) → `(B, N, D)`.
+    pub(crate) fn step(&self, x: &Tensor, cache: &mut Option<Keys>, agents: i64, train: bool) -> Tensor {
+        let new = self.keys(x);
+        let all = match cache.take() {
+            None => new,
+            Some(old) => Keys {
+                k: Tensor::cat(&[old.k, new.k], 2),
+                v: Tensor::cat(&[old.v, new.v], 2),
+                k_self: Tensor::cat(&[old.k_self, new.k_self], 2),
+            },
+        };
+        let out = self.attend_keys(x, &all, agents, train);
+        *cache = Some(all);
+        out
+    }
+
+    /// `(B, H, Lq, d)` → `out_proj` of the heads concatenated, `(B, Lq, D)`.
+    fn output(&self, heads: &Tensor) -> Tensor {
+        let size = heads.size();
+        self.out_proj.forward(&heads.transpose(1, 2).reshape([size[0], size[2], size[1] * size[3]]))
+    }
+
     /// Self-attention (`memory = None`: q, k, v, q_self, k_self all from `query`, as the official
     /// `torch.equal(query, key)` branch) or cross-attention (q, q_self from `query`; k, v, k_self
     /// from `memory`). Which one is fixed by the caller's structure, so no `torch.equal` is needed:
@@ -83,8 +161,12 @@ impl AgentAwareAttention {
     /// same weights on the visible keys, 15/36 fewer logits at k = 6. Non-causal attention
     /// records its head-averaged weights as `<name>.out1` in a traced `pass`.
     ///
+    /// The batch axis B is the original's (samples of one scene); a `memory` of batch 1 is
+    /// shared by every query batch.
+    ///
     /// # Shapes
-    /// `query`: `(Tq·N, D)`, `memory`: `(Tk·N, D)` (`Tk = Tq` when causal) → `(Tq·N, D)`.
+    /// `query`: `(B, Tq·N, D)`, `memory`: `(B or 1, Tk·N, D)` (`Tk = Tq` when causal) →
+    /// `(B, Tq·N, D)`.
     pub(crate) fn forward(
         &self,
         query: &Tensor,
@@ -94,14 +176,14 @@ impl AgentAwareAttention {
         pass: &mut Pass,
         name: &str,
     ) -> Tensor {
-        let (tokens, dim) = (query.size()[0], query.size()[1]);
+        let (tokens, dim) = (query.size()[1], query.size()[2]);
         let head_dim = dim / self.heads;
         let key = memory.unwrap_or(query);
         let (q, k, v) = if memory.is_none() {
-            let qkv = query.linear(&self.in_proj_weight, Some(&self.in_proj_bias)).chunk(3, 1);
+            let qkv = query.linear(&self.in_proj_weight, Some(&self.in_proj_bias)).chunk(3, -1);
             (qkv[0].shallow_clone(), qkv[1].shallow_clone(), qkv[2].shallow_clone())
         } else {
-            let kv = Self::project(key, &self.in_proj_weight, &self.in_proj_bias, dim, 2 * dim).chunk(2, 1);
+            let kv = Self::project(key, &self.in_proj_weight, &self.in_proj_bias, dim, 2 * dim).chunk(2, -1);
             (
                 Self::project(query, &self.in_proj_weight, &self.in_proj_bias, 0, dim),
                 kv[0].shallow_clone(),
@@ -111,55 +193,62 @@ impl AgentAwareAttention {
         let q_self = Self::project(query, &self.in_proj_weight_self, &self.in_proj_bias_self, 0, dim);
         let k_self = Self::project(key, &self.in_proj_weight_self, &self.in_proj_bias_self, dim, dim);
         let scaling = (head_dim as f64).powf(-0.5);
-        // (L, D) → (H, L, d): one batched product over the heads.
-        let split = |t: &Tensor| t.view([-1, self.heads, head_dim]).transpose(0, 1);
         let heads = Heads {
-            q: split(&(q * scaling)),
-            k: split(&k),
-            v: split(&v),
-            q_self: split(&(q_self * scaling)),
-            k_self: split(&k_self),
+            q: self.split(&(q * scaling)),
+            k: self.split(&k),
+            v: self.split(&v),
+            q_self: self.split(&(q_self * scaling)),
+            k_self: self.split(&k_self),
         };
         let out = if causal {
             let blocks: Vec<Tensor> = (0..tokens / agents)
                 .map(|t| self.attend(&heads.causal_block(t, agents), agents, pass.train).0)
                 .collect();
-            Tensor::cat(&blocks, 1)
+            Tensor::cat(&blocks, 2)
         } else {
             let (out, weights) = self.attend(&heads, agents, pass.train);
-            pass.record(|| format!("{name}.out1"), || weights.mean_dim(0, true, Kind::Float));
+            pass.record(|| format!("{name}.out1"), || weights.mean_dim(1, false, Kind::Float));
             out
         };
-        self.out_proj.forward(&out.transpose(0, 1).reshape([tokens, dim]))
+        self.output(&out)
     }
 
     /// Agent-aware attention of every query of `heads` on every key: the output before
     /// `out_proj`, and the attention weights (after dropout).
     ///
     /// # Shapes
-    /// `heads`: queries `(H, Tq·N, d)`, keys and values `(H, Tk·N, d)` → `(H, Tq·N, d)`,
-    /// `(H, Tq·N, Tk·N)`.
+    /// `heads`: queries `(B, H, Tq·N, d)`, keys and values `(B or 1, H, Tk·N, d)` →
+    /// `(B, H, Tq·N, d)`, `(B, H, Tq·N, Tk·N)`.
     fn attend(&self, heads: &Heads, agents: i64, train: bool) -> (Tensor, Tensor) {
         let size = heads.q.size();
-        let (h, lq, head_dim, lk) = (size[0], size[1], size[2], heads.k.size()[1]);
+        let (b, h, lq, head_dim, lk) = (size[0], size[1], size[2], size[3], heads.k.size()[2]);
         let (tq, tk) = (lq / agents, lk / agents);
-        let others = heads.q.matmul(&heads.k.transpose(1, 2)); // (H, Lq, Lk)
-        // (H, T·N, d) → (H, N, T, d): each agent's own tokens.
-        let per_agent = |t: &Tensor, steps: i64| t.view([h, steps, agents, head_dim]).permute([0, 2, 1, 3]);
-        let own = per_agent(&heads.q_self, tq).matmul(&per_agent(&heads.k_self, tk).transpose(2, 3)); // (H, N, Tq, Tk)
+        let others = heads.q.matmul(&heads.k.transpose(2, 3)); // (B, H, Lq, Lk)
+        // (B, H, T·N, d) → (B, H, N, T, d): each agent's own tokens.
+        let per_agent =
+            |t: &Tensor, steps: i64| t.view([t.size()[0], h, steps, agents, head_dim]).permute([0, 1, 3, 2, 4]);
+        let own = per_agent(&heads.q_self, tq).matmul(&per_agent(&heads.k_self, tk).transpose(3, 4)); // (B, H, N, Tq, Tk)
         // M selects the same-agent pairs: the diagonal of the two agent axes. Written in place,
         // so no logits-sized copy is made in the forward pass.
-        let logits = others.view([h, tq, agents, tk, agents]);
-        logits.diagonal(0, 2, 4).copy_(&own.permute([0, 2, 3, 1]));
-        let probs = logits.view([h, lq, lk]).softmax(-1, Kind::Float);
+        let logits = others.view([b, h, tq, agents, tk, agents]);
+        logits.diagonal(0, 3, 5).copy_(&own.permute([0, 1, 3, 4, 2]));
+        let probs = logits.view([b, h, lq, lk]).softmax(-1, Kind::Float);
         let (weights, scale) = drop_unscaled(&probs, self.dropout, train);
-        // Dropout's 1/(1 − p) applied to the (H, Lq, d) output instead of the weights.
+        // Dropout's 1/(1 − p) applied to the (B, H, Lq, d) output instead of the weights.
         let out = weights.matmul(&heads.v);
         (if scale == 1.0 { out } else { out * scale }, weights)
     }
 }
 
-/// The five projections of one attention call, split into heads, each `(H, L, d)`, tokens
+/// The keys of one attention call, split into heads, each `(B, H, L, d)`, tokens time-major.
+#[derive(Debug)]
+pub(crate) struct Keys {
+    k: Tensor,
+    v: Tensor,
+    k_self: Tensor,
+}
+
+/// The five projections of one attention call, split into heads, each `(B, H, L, d)`, tokens
 /// time-major; q and q_self already scaled by 1/√d.
 struct Heads {
     q: Tensor,
@@ -173,7 +262,7 @@ impl Heads {
     /// Query step `t` (its N tokens) with the key steps `0..=t`.
     fn causal_block(&self, t: i64, agents: i64) -> Self {
         let (query, keys) =
-            (|x: &Tensor| x.narrow(1, t * agents, agents), |x: &Tensor| x.narrow(1, 0, (t + 1) * agents));
+            (|x: &Tensor| x.narrow(2, t * agents, agents), |x: &Tensor| x.narrow(2, 0, (t + 1) * agents));
         Self {
             q: query(&self.q),
             k: keys(&self.k),

@@ -1,4 +1,6 @@
-//! AgentFormer for EigenTrajectory: the ET-space bridge "AgentFormerLight" (reference §3.5).
+//! AgentFormer for EigenTrajectory: the ET-space bridge "AgentFormerLight" (reference §3.5), and
+//! in [`euclidean`] the original two-stage model in coordinate space (Table 2's "AgentFormer†":
+//! its loader, the VAE, the DLow sampler, with KV-cached decoding), built from the same layers.
 //!
 //! [`EtAgentformer`] reads `X = [C_obs ; o]` `(k + 2, N)` as `(k + 2)·N` scalar tokens, time-major
 //! (token `t·N + n`), encodes them with a 2-layer agent-aware transformer and decodes k tokens per
@@ -59,11 +61,13 @@
 
 mod attention;
 mod dropout;
+pub mod euclidean;
 mod transformer;
 
 use et_backbone::{Backbone, EtInput};
 use tch::{Tensor, nn};
 
+pub use euclidean::{Dlow as EuclideanDlow, EuclideanConfig, Vae as EuclideanVae};
 use transformer::{ContextEncoder, FutureDecoder};
 
 /// The bridge's sizes: `agentformer_pre.yml` as EigenTrajectory overrides it (reference §3.5).
@@ -130,7 +134,7 @@ pub(crate) struct At<'a> {
 }
 
 impl At<'_> {
-    fn sub(&self, part: impl ToString) -> Self {
+    pub(crate) fn sub(&self, part: impl ToString) -> Self {
         let part = part.to_string();
         let name = if self.name.is_empty() { part.clone() } else { format!("{}.{part}", self.name) };
         At { path: &self.path / part, name }
@@ -147,6 +151,11 @@ pub(crate) struct Pass {
 }
 
 impl Pass {
+    /// A pass that records nothing.
+    pub(crate) fn untraced(train: bool) -> Self {
+        Self { train, records: None, suffix: String::new() }
+    }
+
     /// Records `hook.bb.<name><suffix>`; the closures run only when tracing.
     pub(crate) fn record(&mut self, name: impl FnOnce() -> String, tensor: impl FnOnce() -> Tensor) {
         if let Some(records) = &mut self.records {
@@ -184,7 +193,7 @@ impl EtAgentformer {
         }
         let root = At { path: path.clone(), name: String::new() };
         Self {
-            encoder: ContextEncoder::new(&root.sub("context_encoder"), config),
+            encoder: ContextEncoder::new(&root.sub("context_encoder"), config, 1),
             decoder: FutureDecoder::new(&root.sub("future_decoder"), config, samples),
             k,
             samples,
@@ -227,7 +236,7 @@ impl EtAgentformer {
                 expected: format!("1 ≤ steps ≤ k = {}", self.k),
             });
         }
-        self.run(input, steps, &mut Pass { train: false, records: None, suffix: String::new() })
+        self.run(input, steps, &mut Pass::untraced(false))
     }
 
     fn check_input(&self, input: &EtInput) -> et_backbone::Result<i64> {
@@ -255,8 +264,8 @@ impl EtAgentformer {
         let n = self.check_input(input)?;
         let x = &input.x;
         pass.record_as("hook.pre.pre_motion", || x.unsqueeze(2));
-        let memory = self.encoder.forward(x, pass);
-        pass.record_as("hook.af.context_enc", || memory.unsqueeze(1));
+        let memory = self.encoder.forward(&x.unsqueeze(2), pass);
+        pass.record_as("hook.af.context_enc", || memory.transpose(0, 1));
         pass.record_as("hook.af.agent_context", || {
             memory.view([self.k + 2, n, -1]).mean_dim(0, false, tch::Kind::Float)
         });
@@ -280,6 +289,6 @@ impl Backbone for EtAgentformer {
 
     /// Ignores the scene sizes: the official bridge attends across the scenes of a batch.
     fn forward(&self, input: &EtInput, train: bool) -> et_backbone::Result<Tensor> {
-        self.run(input, self.k, &mut Pass { train, records: None, suffix: String::new() })
+        self.run(input, self.k, &mut Pass::untraced(train))
     }
 }

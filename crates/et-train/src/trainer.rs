@@ -118,11 +118,20 @@ pub struct TrainSummary {
 
 /// Loads a split under a config; `limit` keeps its first scenes. An empty result is an error.
 pub fn load_split(config: &TrainConfig, split: Split, limit: Option<usize>) -> Result<SplitData> {
+    load_split_with(config, split, limit, SequenceConfig::default().min_peds)
+}
+
+/// [`load_split`] keeping the windows of at least `min_peds` pedestrians (the reference's 2).
+pub fn load_split_with(config: &TrainConfig, split: Split, limit: Option<usize>, min_peds: usize) -> Result<SplitData> {
     if limit == Some(0) {
         return Err(Error::Config("--scene-limit must be at least 1".into()));
     }
+    if min_peds == 0 {
+        return Err(Error::Config("a window needs at least 1 pedestrian (min_peds 0)".into()));
+    }
     let root = config.data_dir.as_ref().map(PathBuf::from).unwrap_or_else(et_data::default_data_root);
-    let sequence = SequenceConfig { obs_len: config.obs_len, pred_len: config.pred_len, ..SequenceConfig::default() };
+    let sequence =
+        SequenceConfig { obs_len: config.obs_len, pred_len: config.pred_len, min_peds, ..SequenceConfig::default() };
     let mut data = config.dataset().load(&root, split, &sequence)?;
     if let Some(limit) = limit {
         data.scenes.truncate(limit);
@@ -556,7 +565,11 @@ fn run_epochs(
         let line = format!(
             "loss {loss:.4} ({})  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
             terms.join(" + "),
-            if config.space == Space::Et { " m" } else { "" },
+            match (config.space, config.dataset()) {
+                (Space::Et, d) if d.model_scale() == 1.0 => format!(" {}", d.unit()),
+                (Space::Et, d) => format!(" {} ÷ {}", d.unit(), d.model_scale()),
+                (Space::Euclidean, _) => String::new(),
+            },
             record.best_epoch.unwrap_or(epoch),
         );
         if bar.is_hidden() && options.progress {
@@ -863,6 +876,13 @@ impl Trained {
     /// test it several times with [`Trained::predictions_on`]).
     pub fn test_split(&self, limit: Option<usize>) -> Result<SplitData> {
         load_split(&self.config, Split::Test, limit)
+    }
+
+    /// [`Trained::test_split`] with the windows of at least `min_peds` pedestrians (the
+    /// reference's 2; 1 keeps every pedestrian, as the SDD works that evaluate all TrajNet test
+    /// tracks do).
+    pub fn test_split_with(&self, limit: Option<usize>, min_peds: usize) -> Result<SplitData> {
+        load_split_with(&self.config, Split::Test, limit, min_peds)
     }
 
     /// [`Trained::test_predictions`] on a loaded split, under a test-time condition: with

@@ -69,7 +69,12 @@ pub fn run(args: &Args) -> Result<()> {
         };
         for batching in regimes {
             let config = match space {
-                Space::Et => TrainConfig { dataset: args.dataset.clone(), batching, kmeans: Some(args.kmeans), ..TrainConfig::default() },
+                Space::Et => TrainConfig {
+                    dataset: args.dataset.clone(),
+                    batching,
+                    kmeans: Some(args.kmeans),
+                    ..TrainConfig::default()
+                },
                 Space::Euclidean => TrainConfig::euclidean(&args.dataset, backbone)?,
             };
             let config = TrainConfig { baseline: backbone.clone(), num_epochs: 1, ..config }.validated()?;

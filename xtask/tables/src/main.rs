@@ -102,6 +102,8 @@ enum Study {
     Batching(study::BatchingArgs),
     /// Replay early stopping on the finished cells' validation histories.
     Patience(patience::Args),
+    /// Test the finished SDD cells on every TrajNet test track beside the reference's windows.
+    SddTracks(study::SddTracksArgs),
 }
 
 #[cfg(feature = "torch")]
@@ -164,6 +166,8 @@ fn main() -> anyhow::Result<()> {
         Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::Patience(args) } => patience::run(&args),
+        #[cfg(feature = "torch")]
+        Command::Study { study: Study::SddTracks(args) } => study::run_sdd_tracks(&args),
     }
 }
 

@@ -5,10 +5,13 @@
 //!   `--from` on is tested. It measures how far the single selected checkpoint that a paper
 //!   reports could lie from a run's typical epoch.
 //! - `batching`: an ET cell trained again under another batching regime, beside the cell.
+//! - `sdd-tracks`: the finished SDD cells tested on every TrajNet test track (windows of at least
+//!   one pedestrian) beside the reference's windows of at least two, which keep fewer tracks.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use et_metrics::PedMetrics;
 use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
@@ -241,6 +244,73 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
         path.display()
     );
     Ok(())
+}
+
+/// Options of `cargo xtask study sdd-tracks`.
+#[derive(clap::Args)]
+pub struct SddTracksArgs {
+    /// Where the cells are and the study goes (`<out_dir>/studies/sdd-tracks.{json,md}`).
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+}
+
+/// Tests the best checkpoint of every finished SDD cell on the test windows of at least 2
+/// pedestrians (the reference's cutter, the cells' own test) and of at least 1 (every TrajNet
+/// track, which the SDD literature evaluates: each track is a pre-cut 20-step chunk, in one
+/// window of its own frames), and writes both beside each other.
+pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let cells_dir = args.out_dir.join("cells");
+    let mut names: Vec<String> = std::fs::read_dir(&cells_dir)
+        .with_context(|| format!("{}", cells_dir.display()))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|name| crate::cells::Cell::parse(name).is_ok_and(|c| c.dataset == "sdd"))
+        .filter(|name| cells_dir.join(name).join("cell.json").exists())
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        bail!("no finished SDD cell in {}", cells_dir.display());
+    }
+    let mut rows = Vec::new();
+    let mut md = String::from(
+        "# SDD: the reference's test windows against every TrajNet test track\n\nProduced by `cargo xtask study \
+         sdd-tracks`. Each finished SDD cell's best checkpoint, tested twice: on the windows the reference's \
+         cutter keeps (at least 2 pedestrians present throughout, the cells' and Table 2's test) and on the \
+         windows of at least 1 pedestrian, which hold every test track (TrajNet's tracks are pre-cut 20-step \
+         chunks). ADE/FDE in pixels; COL counts collisions with the other pedestrians of the same window.\n\n\
+         | cell | peds (≥ 2) | ADE | FDE | COL | peds (≥ 1) | ADE | FDE | COL |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for name in &names {
+        let trained = load_trained(&cells_dir.join(name).join("run/best"), tch::Device::Cpu)?;
+        let mut by_min_peds = Vec::new();
+        for min_peds in [2, 1] {
+            let split = trained.test_split_with(None, min_peds)?;
+            let mut all = PedMetrics::default();
+            for scene in trained.predictions_on(&split, trained.config.seed, None)? {
+                all.extend(scene.metrics()?);
+            }
+            let mean = all.mean();
+            by_min_peds.push(json!({"min_peds": min_peds, "peds": all.len(), "scenes": split.scenes.len(),
+                "ade": mean.ade, "fde": mean.fde, "tcc": mean.tcc, "col": mean.col}));
+        }
+        md += &format!("| {name} |");
+        for r in &by_min_peds {
+            md += &format!(
+                " {} | {:.2} | {:.2} | {:.3} |",
+                r["peds"],
+                r["ade"].as_f64().unwrap_or(f64::NAN),
+                r["fde"].as_f64().unwrap_or(f64::NAN),
+                r["col"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        md += "\n";
+        rows.push(json!({"cell": name, "tests": by_min_peds}));
+    }
+    println!("{md}");
+    let value = json!({"rows": rows, "provenance": provenance(started.elapsed().as_secs_f64(), json!({}))});
+    let out = args.out_dir.join("studies");
+    write_file_atomic(&out.join("sdd-tracks.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
+    write_file_atomic(&out.join("sdd-tracks.md"), md.as_bytes())
 }
 
 #[cfg(test)]
