@@ -230,11 +230,18 @@ pub fn read_state(dir: &Path) -> Result<Value> {
 /// (`VarStore::load` would convert a stored tensor of another kind, which panics for an integer
 /// kind and leaves integer weights otherwise, and would broadcast one of another shape.)
 pub fn load_weights(dir: &Path, vars: &mut VarStore) -> Result<()> {
+    load_weights_under(dir, vars, "")
+}
+
+/// [`load_weights`] for the variables whose names start with `prefix` only (a frozen part of the
+/// model: the other variables are left as they are).
+pub(crate) fn load_weights_under(dir: &Path, vars: &mut VarStore, prefix: &str) -> Result<()> {
     verify(dir, "weights.safetensors")?;
     let path = dir.join("weights.safetensors");
     let stored: HashMap<String, Tensor> = Tensor::read_safetensors(&path)?.into_iter().collect();
     let bad = |message: String| Error::Checkpoint { path: path.clone(), message };
-    let mut variables: Vec<(String, Tensor)> = vars.variables().into_iter().collect();
+    let mut variables: Vec<(String, Tensor)> =
+        vars.variables().into_iter().filter(|(name, _)| name.starts_with(prefix)).collect();
     variables.sort_by(|a, b| a.0.cmp(&b.0));
     tch::no_grad(|| {
         for (name, mut var) in variables {

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::agentformer::AgentformerRun;
 use crate::error::{Error, Result};
 
 /// Which space the backbone works in.
@@ -198,6 +199,12 @@ pub struct TrainConfig {
     /// schedule) except for the Euclidean SGCN, `[50, 100]` (euclidean-baselines.md §2.3).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lr_milestones: Option<Vec<usize>>,
+    /// Not an official key: AgentFormer's default "linear" `LambdaLR` in place of the step
+    /// schedule: the rate is constant for this many epochs, then decays linearly,
+    /// `1 − (epoch − c) / (num_epochs − c + 1)` (the Euclidean AgentFormer's DLow on zara1,
+    /// euclidean-baselines.md §4.5). Unset: the step (or milestone) schedule.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr_constant_epochs: Option<usize>,
     /// Seed of weight initialisation, anchors and sampling.
     pub seed: u64,
     /// ET or Euclidean.
@@ -221,6 +228,10 @@ pub struct TrainConfig {
     /// Table 4's "+ Predicted trajectory", ET output without anchors).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub anchors: Option<Anchoring>,
+    /// The Euclidean AgentFormer's stage and its §7 reductions ([`AgentformerRun`]); only with
+    /// `baseline: agentformer` in Euclidean space, where unset is stage 1 without reductions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub agentformer: Option<AgentformerRun>,
     /// The anchors' k-means implementation (`"linfa"` or `"sklearn"`, `et_anchors::KMeansAlgorithm`);
     /// unset is linfa's, with which every committed cell was fitted.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -254,12 +265,14 @@ impl Default for TrainConfig {
             lr_schd_step: 64,
             lr_schd_gamma: 0.5,
             lr_milestones: None,
+            lr_constant_epochs: None,
             seed: 0,
             space: Space::Et,
             data_dir: None,
             batching: None,
             backbone: None,
             anchors: None,
+            agentformer: None,
             kmeans: None,
             patience: None,
         }
@@ -294,7 +307,7 @@ impl TrainConfig {
     /// `lr_milestones`) taken from the model's recipe rather than from the ET defaults; other
     /// configs as they are.
     fn with_recipe_defaults(self, text: &str) -> Result<Self> {
-        let recipe = match (self.space, crate::euclidean::recipe(&self.baseline)) {
+        let recipe = match (self.space, crate::euclidean::recipe_of(&self)) {
             (Space::Euclidean, Ok(recipe)) => recipe,
             // ET space, or no such Euclidean model (`validated` says so).
             _ => return Ok(self),
@@ -340,7 +353,14 @@ impl TrainConfig {
             backbone.validate(self.k as i64).map_err(|e| Error::Config(e.to_string()))?;
         }
         if self.space == Space::Euclidean {
-            crate::euclidean::recipe(&self.baseline)?;
+            crate::euclidean::recipe_of(&self)?;
+        }
+        match (self.space, self.baseline.as_str(), &self.agentformer) {
+            (Space::Euclidean, "agentformer", _) => self.agentformer_run().validate(&self)?,
+            (_, _, Some(_)) => {
+                return bad("the agentformer section is for baseline agentformer in Euclidean space".into());
+            }
+            _ => {}
         }
         if self.obs_len < 3 || self.pred_len < 2 || self.traj_dim != 2 {
             return bad("obs_len ≥ 3, pred_len ≥ 2 and traj_dim = 2 are required".into());
@@ -350,6 +370,9 @@ impl TrainConfig {
         }
         if self.num_samples == 0 || self.batch_size == 0 || self.num_epochs == 0 || self.lr_schd_step == 0 {
             return bad("num_samples, batch_size, num_epochs and lr_schd_step must be positive".into());
+        }
+        if self.lr_constant_epochs.is_some() && self.lr_milestones.is_some() {
+            return bad("lr_constant_epochs (the linear schedule) and lr_milestones exclude each other".into());
         }
         if self.patience == Some(0) {
             return bad("patience must be positive (unset trains every epoch)".into());
@@ -412,6 +435,9 @@ impl TrainConfig {
                 }
                 _ => f64::NAN,
             },
+            Space::Euclidean if self.baseline == "agentformer" => {
+                crate::agentformer::parameter_bound(self).unwrap_or(f64::NAN)
+            }
             Space::Euclidean => stgcnn_bound(2.0, 5.0, self.obs_len as f64, self.pred_len as f64, 5.0, 3.0),
             Space::Et => backbone_bound(&self.backbone_config(), k, s),
         }
@@ -463,7 +489,25 @@ impl TrainConfig {
         let steps = self.lr_milestones.as_ref().map_or(steps, |milestones| {
             i32::try_from(milestones.iter().filter(|&&m| m <= epoch).count()).unwrap_or(i32::MAX)
         });
-        if self.lr_schd { self.lr * self.lr_schd_gamma.powi(steps) } else { self.lr }
+        match (self.lr_schd, self.lr_constant_epochs) {
+            (false, _) => self.lr,
+            (true, Some(constant)) => {
+                let decayed = epoch.saturating_sub(constant) as f64;
+                self.lr * (1.0 - decayed / (self.num_epochs.saturating_sub(constant) + 1) as f64)
+            }
+            (true, None) => self.lr * self.lr_schd_gamma.powi(steps),
+        }
+    }
+
+    /// The Euclidean AgentFormer's section: the configured one, or stage 1 without reductions.
+    pub fn agentformer_run(&self) -> AgentformerRun {
+        self.agentformer.clone().unwrap_or_default()
+    }
+
+    /// The training stage a Euclidean recipe is for: `vae` or `dlow` for AgentFormer, none for the
+    /// single-stage models.
+    pub fn stage(&self) -> Option<&'static str> {
+        (self.baseline == "agentformer").then(|| self.agentformer_run().stage.name())
     }
 }
 

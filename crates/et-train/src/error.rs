@@ -14,6 +14,9 @@ pub enum Error {
     /// The model failed.
     #[error(transparent)]
     Model(#[from] et_model::Error),
+    /// The Euclidean AgentFormer failed (its data, sizes or shapes).
+    #[error(transparent)]
+    Agentformer(#[from] et_agentformer::euclidean::Error),
     /// The metrics failed.
     #[error(transparent)]
     Metrics(#[from] et_metrics::Error),

@@ -28,7 +28,7 @@ use std::fmt;
 use std::ops::Range;
 use std::path::Path;
 
-use et_data::{Dataset, Scene, SplitData, collated_batches};
+use et_data::{Dataset, Scene, Split, SplitData, collated_batches};
 use et_pecnet::EuclideanPecnet;
 use et_sgcn::EuclideanSgcn;
 use et_stgcnn::EuclideanStgcnn;
@@ -154,6 +154,36 @@ pub trait EuclideanModel {
         let scenes: Vec<&EuclideanScene> = scenes.iter().collect();
         let (mean, groups) = euclidean_accumulate(self, config.batch_size, &scenes, false, |_| {})?;
         Ok(mean * groups as f64 / scenes.len().max(1) as f64)
+    }
+
+    /// The model's own training or validation items, where it does not train on the Social-GAN
+    /// windows (AgentFormer: its §4.1 samples, one per recording and frame), `limit` keeping the
+    /// first ones; `None` (the default) trains on the windows the trainer loaded.
+    ///
+    /// # Errors
+    /// What loading the model's data fails with.
+    fn own_scenes(
+        &self,
+        split: Split,
+        config: &TrainConfig,
+        limit: Option<usize>,
+        device: Device,
+    ) -> Result<Option<Vec<EuclideanScene>>> {
+        let _ = (split, config, limit, device);
+        Ok(None)
+    }
+
+    /// Loads the pre-trained part the model keeps frozen into `vars` and stops its gradients
+    /// (AgentFormer's stage 2: the stage-1 VAE), before the optimizer is built over the trainable
+    /// rest; `resumed` is the run's resumable snapshot, whose frozen weights must be the same.
+    /// Returns what the run record keeps of it (`RunRecord::frozen`: where it came from, its
+    /// checksum); null (the default) for a model with nothing frozen.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] for a missing, mismatched or changed pre-trained snapshot.
+    fn load_frozen(&self, vars: &mut VarStore, resumed: Option<&Path>) -> Result<Value> {
+        let _ = (vars, resumed);
+        Ok(Value::Null)
     }
 
     /// `samples` futures of every pedestrian of a scene in world coordinates, drawn from
@@ -352,6 +382,9 @@ pub enum Schedule {
 pub struct EuclideanRecipe {
     /// The registry name (`config.baseline`).
     pub name: &'static str,
+    /// The training stage of a model trained in several (`config.stage()`: AgentFormer's `vae`
+    /// and `dlow`), none for the others.
+    pub stage: Option<&'static str>,
     /// Where the recipe is specified.
     pub source: &'static str,
     /// Optimizer.
@@ -374,6 +407,9 @@ pub struct EuclideanRecipe {
     pub val_metric: &'static str,
     /// The validation metric in words, for logs.
     pub val_label: &'static str,
+    /// What the recipe sets beyond these fields, per dataset (AgentFormer: its config section,
+    /// zara1's linear DLow schedule); none for the others.
+    tailor: Option<fn(&mut TrainConfig)>,
     /// The network under `path`, for a validated config (windows and sizes).
     build: fn(&nn::Path, &TrainConfig) -> Result<Box<dyn EuclideanModel>>,
 }
@@ -382,6 +418,7 @@ impl fmt::Debug for EuclideanRecipe {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("EuclideanRecipe")
             .field("name", &self.name)
+            .field("stage", &self.stage)
             .field("source", &self.source)
             .field("optimizer", &self.optimizer)
             .field("lr", &self.lr)
@@ -430,9 +467,10 @@ pub fn pecnet_data_scale(dataset: Dataset) -> f64 {
 }
 
 /// The Euclidean baselines there are, by registry name.
-pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 3] = [
+pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
     EuclideanRecipe {
         name: "stgcnn",
+        stage: None,
         source: "euclidean-baselines.md §1.3 (Social-STGCNN train.sh / args.pkl)",
         optimizer: OptimizerKind::Sgd,
         lr: 0.01,
@@ -443,10 +481,12 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 3] = [
         batch_size: 128,
         val_metric: "nll",
         val_label: "val NLL",
+        tailor: None,
         build: build_stgcnn,
     },
     EuclideanRecipe {
         name: "sgcn",
+        stage: None,
         source: "euclidean-baselines.md §2.3 (SGCN train.py; its --lr is ignored)",
         optimizer: OptimizerKind::Adam,
         lr: 0.01,
@@ -457,10 +497,12 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 3] = [
         batch_size: 128,
         val_metric: "nll",
         val_label: "val NLL",
+        tailor: None,
         build: build_sgcn,
     },
     EuclideanRecipe {
         name: "pecnet",
+        stage: None,
         source: "euclidean-baselines.md §3.3 and §3.5 (NPSN's train_pecnet_ethucy.py, optimal_ethucy.yaml)",
         optimizer: OptimizerKind::Adam,
         lr: 3e-4,
@@ -471,16 +513,65 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 3] = [
         batch_size: 512,
         val_metric: "pecnet_ade",
         val_label: "val ADE (PECNet protocol)",
+        tailor: None,
         build: build_pecnet,
+    },
+    EuclideanRecipe {
+        name: "agentformer",
+        stage: Some("vae"),
+        source: "euclidean-baselines.md §4.4 (*_agentformer_pre.yml: one frame-scene per step)",
+        optimizer: OptimizerKind::Adam,
+        lr: 1e-4,
+        weight_decay: 0.0,
+        schedule: Schedule::Step { step: 10, gamma: 0.5 },
+        num_epochs: 100,
+        clip_grad: None,
+        batch_size: 1,
+        val_metric: crate::agentformer::VAL_METRIC,
+        val_label: crate::agentformer::VAL_LABEL,
+        tailor: Some(crate::agentformer::tailor_vae),
+        build: crate::agentformer::build,
+    },
+    EuclideanRecipe {
+        name: "agentformer",
+        stage: Some("dlow"),
+        source: "euclidean-baselines.md §4.5 (*_agentformer.yml; zara1: the linear schedule, 10 epochs constant)",
+        optimizer: OptimizerKind::Adam,
+        lr: 1e-4,
+        weight_decay: 0.0,
+        schedule: Schedule::Step { step: 5, gamma: 0.5 },
+        num_epochs: 50,
+        clip_grad: None,
+        batch_size: 1,
+        val_metric: crate::agentformer::VAL_METRIC,
+        val_label: crate::agentformer::VAL_LABEL,
+        tailor: Some(crate::agentformer::tailor_dlow),
+        build: crate::agentformer::build,
     },
 ];
 
-/// The recipe of the Euclidean baseline `name`; an error listing the available ones otherwise.
+/// The recipe of the Euclidean baseline `name` (its first stage); an error listing the available
+/// ones otherwise.
 pub fn recipe(name: &str) -> Result<&'static EuclideanRecipe> {
-    EUCLIDEAN_RECIPES.iter().find(|r| r.name == name).ok_or_else(|| {
-        let names: Vec<&str> = EUCLIDEAN_RECIPES.iter().map(|r| r.name).collect();
+    find_recipe(name, None)
+}
+
+/// The recipe a config trains: its baseline's, of its [`stage`](TrainConfig::stage).
+pub fn recipe_of(config: &TrainConfig) -> Result<&'static EuclideanRecipe> {
+    find_recipe(&config.baseline, config.stage())
+}
+
+/// The recipe of `name` at `stage` (none: its first).
+fn find_recipe(name: &str, stage: Option<&str>) -> Result<&'static EuclideanRecipe> {
+    EUCLIDEAN_RECIPES.iter().find(|r| r.name == name && (stage.is_none() || r.stage == stage)).ok_or_else(|| {
+        let mut names: Vec<&str> = EUCLIDEAN_RECIPES.iter().map(|r| r.name).collect();
+        names.dedup();
+        let what = match stage {
+            Some(stage) => format!("{name:?} stage {stage:?}"),
+            None => format!("{name:?}"),
+        };
         Error::Config(format!(
-            "space euclidean: there is no original {name:?} model (yet); the Euclidean models are {}",
+            "space euclidean: there is no original {what} model (yet); the Euclidean models are {}",
             names.join(", ")
         ))
     })
@@ -497,7 +588,7 @@ impl EuclideanRecipe {
             }
             Schedule::Constant => (false, defaults.lr_schd_step, defaults.lr_schd_gamma, None),
         };
-        TrainConfig {
+        let mut config = TrainConfig {
             dataset: dataset.into(),
             baseline: self.name.into(),
             space: Space::Euclidean,
@@ -511,12 +602,17 @@ impl EuclideanRecipe {
             lr_schd_gamma,
             lr_milestones,
             ..defaults
+        };
+        if let Some(tailor) = self.tailor {
+            tailor(&mut config);
         }
+        config
     }
 
-    /// The recipe's optimizer over `vars`, with the config's weight decay.
+    /// The recipe's optimizer over the trainable variables of `vars` (not those a model keeps
+    /// frozen, [`EuclideanModel::load_frozen`]), with the config's weight decay.
     pub fn optimizer(&self, vars: &VarStore, config: &TrainConfig) -> Box<dyn Optimizer> {
-        let params = vars.variables().into_iter().collect();
+        let params = vars.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         match self.optimizer {
             OptimizerKind::Sgd => Box::new(Sgd::new(params)),
             OptimizerKind::Adam => Box::new(Adam::new(params, config.weight_decay)),
@@ -535,7 +631,7 @@ impl EuclideanRecipe {
 
 /// The Euclidean baseline a validated config names ([`EuclideanRecipe::build`]).
 pub fn build_euclidean(config: &TrainConfig, vars: &VarStore) -> Result<Box<dyn EuclideanModel>> {
-    recipe(&config.baseline)?.build(config, vars)
+    recipe_of(config)?.build(config, vars)
 }
 
 /// The shared sampler (§0.2): `samples` independent draws of every displacement from libtorch's
@@ -723,29 +819,38 @@ pub(crate) struct EuclideanLearner {
     config: TrainConfig,
     train: Vec<EuclideanScene>,
     val: Vec<EuclideanScene>,
+    /// What the run record keeps of the model's frozen part ([`EuclideanModel::load_frozen`]).
+    frozen: Value,
 }
 
 impl EuclideanLearner {
     /// The model a validated `config` names, initialised from its seed (or restored from the
-    /// resumable snapshot `resumed`, weights and optimizer state), with its scenes converted once.
+    /// resumable snapshot `resumed`, weights and optimizer state), its frozen part loaded, with
+    /// its scenes converted once: the model's own items ([`EuclideanModel::own_scenes`], `limit`
+    /// keeping the first) or else the loaded windows.
     pub(crate) fn new(
         config: &TrainConfig,
         mut vars: VarStore,
         resumed: Option<&Path>,
-        train: &SplitData,
-        val: &SplitData,
+        [train, val]: [&SplitData; 2],
+        limit: Option<usize>,
     ) -> Result<Self> {
-        let recipe = recipe(&config.baseline)?;
+        let recipe = recipe_of(config)?;
         let model = recipe.build(config, &vars)?;
+        let frozen = model.load_frozen(&mut vars, resumed)?;
         let mut optimizer = recipe.optimizer(&vars, config);
         if let Some(snapshot) = resumed {
             load_resumable(snapshot, &mut vars, optimizer.as_mut())?;
         }
         let device = vars.device();
-        let scenes =
-            |data: &SplitData| data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect();
-        let (train, val) = (scenes(train), scenes(val));
-        Ok(Self { model, recipe, vars, optimizer, config: config.clone(), train, val })
+        let scenes = |split: Split, data: &SplitData| -> Result<Vec<EuclideanScene>> {
+            Ok(match model.own_scenes(split, config, limit, device)? {
+                Some(own) => own,
+                None => data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect(),
+            })
+        };
+        let (train, val) = (scenes(Split::Train, train)?, scenes(Split::Val, val)?);
+        Ok(Self { model, recipe, vars, optimizer, config: config.clone(), train, val, frozen })
     }
 
     /// The run record's name of its validation metric ([`EuclideanRecipe::val_metric`]).
@@ -799,5 +904,9 @@ impl Learner for EuclideanLearner {
 
     fn extra_state(&self) -> Value {
         Value::Null
+    }
+
+    fn frozen(&self) -> Value {
+        self.frozen.clone()
     }
 }

@@ -14,6 +14,7 @@
 //! # Ok::<(), et_train::Error>(())
 //! ```
 
+mod agentformer;
 mod checkpoint;
 mod config;
 mod error;
@@ -24,13 +25,16 @@ mod record;
 mod state_cache;
 mod trainer;
 
+pub use agentformer::{
+    AgentformerRun, AgentformerStage, EuclideanAgentformer, REDUCED_LABEL, agentformer_label, agentformer_reductions,
+};
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
 pub use config::{Anchoring, Batching, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
     BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, OptimizerKind,
     PECNET_VAL_PEDS, ProtocolMetrics, Schedule, accumulation_groups, build_euclidean, euclidean_accumulate,
-    gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe, sample_paths,
+    gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe, recipe_of as euclidean_recipe_of, sample_paths,
 };
 pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};

@@ -91,6 +91,11 @@ pub struct RunRecord {
     /// The descriptor state (ET space; `checkpoint::et_state_json`), or null.
     #[serde(default)]
     pub et_state: Value,
+    /// The frozen, pre-trained part a model was trained on (the Euclidean AgentFormer's stage 2:
+    /// the stage-1 snapshot it loaded, that run's epochs and reductions, the weights' checksum),
+    /// or null.
+    #[serde(default, skip_serializing_if = "Value::is_null")]
+    pub frozen: Value,
     /// Keys of a newer or older format that this version does not interpret, kept as they were.
     #[serde(flatten)]
     pub extra: serde_json::Map<String, Value>,
@@ -112,6 +117,7 @@ impl RunRecord {
             config: None,
             backbone: None,
             et_state: Value::Null,
+            frozen: Value::Null,
             extra: serde_json::Map::new(),
         }
     }

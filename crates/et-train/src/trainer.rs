@@ -129,7 +129,7 @@ pub fn load_split_with(config: &TrainConfig, split: Split, limit: Option<usize>,
     if min_peds == 0 {
         return Err(Error::Config("a window needs at least 1 pedestrian (min_peds 0)".into()));
     }
-    let root = config.data_dir.as_ref().map(PathBuf::from).unwrap_or_else(et_data::default_data_root);
+    let root = data_root(config);
     let sequence =
         SequenceConfig { obs_len: config.obs_len, pred_len: config.pred_len, min_peds, ..SequenceConfig::default() };
     let mut data = config.dataset().load(&root, split, &sequence)?;
@@ -140,6 +140,11 @@ pub fn load_split_with(config: &TrainConfig, split: Split, limit: Option<usize>,
         return Err(Error::Config(format!("{} {split:?}: no scenes to train or test on", config.dataset)));
     }
     Ok(data)
+}
+
+/// The data folder of a config: its `data_dir`, or the workspace's `data/`.
+pub(crate) fn data_root(config: &TrainConfig) -> PathBuf {
+    config.data_dir.as_ref().map(PathBuf::from).unwrap_or_else(et_data::default_data_root)
 }
 
 /// `data` in the model's units: every coordinate divided by `scale`, the dataset's
@@ -215,6 +220,10 @@ pub(crate) trait Learner {
     fn optimizer(&self) -> &dyn Optimizer;
     /// Model state stored beside the weights (the ET descriptor), or null.
     fn extra_state(&self) -> Value;
+    /// What the run record keeps of a frozen, pre-trained part ([`RunRecord::frozen`]), or null.
+    fn frozen(&self) -> Value {
+        Value::Null
+    }
 }
 
 /// What a training epoch reports.
@@ -405,7 +414,8 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             run_epochs(&mut learner, config, dir, record, options)
         }
         Space::Euclidean => {
-            let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), &train_data, &val_data)?;
+            let data = [&train_data, &val_data];
+            let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), data, options.scene_limit)?;
             let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, learner.val_metric()));
             run_epochs(&mut learner, config, dir, record, options)
         }
@@ -461,7 +471,7 @@ fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()>
 }
 
 /// The run record of a snapshot folder.
-fn read_record(dir: &Path) -> Result<RunRecord> {
+pub(crate) fn read_record(dir: &Path) -> Result<RunRecord> {
     RunRecord::from_json(checkpoint::read_state(dir)?, &dir.join("state.json"))
 }
 
@@ -544,6 +554,7 @@ fn run_epochs(
         // The backbone and its sizes, so that loading builds the backbone this run trained.
         record.backbone = (config.space == Space::Et).then(|| config.backbone_config());
         record.et_state = learner.extra_state();
+        record.frozen = learner.frozen();
         let state = record.to_json();
         if improved {
             let snapshot = Snapshot { vars: learner.vars(), optimizer: None, state: state.clone() };
@@ -559,7 +570,7 @@ fn run_epochs(
         checkpoint::save(&dir.join("latest"), &snapshot)?;
         let metric = match config.space {
             Space::Et => "val min-FDE",
-            Space::Euclidean => crate::euclidean::recipe(&config.baseline).map_or("val", |r| r.val_label),
+            Space::Euclidean => crate::euclidean::recipe_of(config).map_or("val", |r| r.val_label),
         };
         let terms: Vec<String> = means.terms.iter().map(|(name, value)| format!("{name} {value:.4}")).collect();
         let line = format!(

@@ -106,8 +106,18 @@ fn the_stgcnn_recipe_is_the_one_its_committed_cells_and_configs_use() {
 
 #[test]
 fn an_unavailable_euclidean_model_is_an_error_listing_the_available_ones() {
-    assert_eq!(EUCLIDEAN_RECIPES.iter().map(|r| r.name).collect::<Vec<_>>(), ["stgcnn", "sgcn", "pecnet"]);
-    for baseline in ["agentformer", "lbebm", "implicit"] {
+    let recipes: Vec<_> = EUCLIDEAN_RECIPES.iter().map(|r| (r.name, r.stage)).collect();
+    assert_eq!(
+        recipes,
+        [
+            ("stgcnn", None),
+            ("sgcn", None),
+            ("pecnet", None),
+            ("agentformer", Some("vae")),
+            ("agentformer", Some("dlow"))
+        ]
+    );
+    for baseline in ["lbebm", "implicit"] {
         let text = format!(r#"{{"baseline": "{baseline}", "space": "euclidean"}}"#);
         let message = TrainConfig::from_json(&text, "e.json").expect_err("no such model").to_string();
         assert!(
