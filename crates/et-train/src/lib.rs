@@ -25,6 +25,19 @@ mod record;
 mod state_cache;
 mod trainer;
 
+// libtorch_cpu ahead of OpenBLAS in every binary with et-train. libtorch_cpu exports the BLAS of
+// the MKL it bundles (`sgemm_`, `sgemv_`, `dgemm_`, …) and calls it through those exported names;
+// OpenBLAS (et-descriptor's SVD, `dgesvd_`) defines them too, and the dynamic linker binds them
+// to the first NEEDED library that has them. The NEEDED order follows the `-l` order of the link
+// line, i.e. the crate order: with et-agentformer in et-train, `-lopenblas` came before
+// `-ltorch_cpu`, libtorch's convolutions and matmuls ran on OpenBLAS's sgemm instead of MKL's,
+// and training rounded differently (the committed stgcnn-euclidean-zara1 epoch no longer
+// retraced exactly). Naming torch_cpu here puts it at et-train's place, before all of its
+// dependencies; OpenBLAS still serves `dgesvd_`, which libtorch_cpu lacks.
+#[allow(unsafe_code)]
+#[link(name = "torch_cpu")]
+unsafe extern "C" {}
+
 pub use agentformer::{
     AgentformerRun, AgentformerStage, EuclideanAgentformer, REDUCED_LABEL, agentformer_label, agentformer_reductions,
 };
