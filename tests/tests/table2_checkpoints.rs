@@ -46,6 +46,13 @@ fn et_stgcnn_checkpoints_reproduce_their_metrics_within_the_papers_band() {
 }
 
 #[test]
+fn the_sdd_checkpoint_reproduces_its_pixel_metrics() {
+    // Trained on pixels ÷ 20 and tested in pixels (docs/pixels.md): a change to either side of
+    // the scaling, or to the SDD loader, moves these.
+    retest_matches_record("stgcnn-et-sdd-s0");
+}
+
+#[test]
 fn euclidean_stgcnn_checkpoints_reproduce_their_sampled_metrics() {
     for scene in ["eth", "zara1"] {
         retest_matches_record(&format!("stgcnn-euclidean-{scene}-s0"));
