@@ -212,6 +212,11 @@ pub struct TrainConfig {
     /// trains every epoch.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub patience: Option<usize>,
+    /// What the models see is the data divided by this; `None` takes the dataset's
+    /// (`Dataset::model_scale`: 20 on SDD and GCS, the author's setting, 1 on ETH/UCY). Another
+    /// value is a study of the unit (docs/pixels.md), not the reproduction.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_scale: Option<f64>,
     /// The backbone's own sizes, tagged by its name (`{"sgcn": {...}}`); unset takes the
     /// reference sizes of `baseline`.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -262,6 +267,7 @@ impl Default for TrainConfig {
             anchors: None,
             kmeans: None,
             patience: None,
+            model_scale: None,
         }
     }
 }
@@ -341,6 +347,9 @@ impl TrainConfig {
         }
         if self.space == Space::Euclidean {
             crate::euclidean::recipe(&self.baseline)?;
+        }
+        if self.model_scale.is_some_and(|scale| !(scale.is_finite() && scale > 0.0)) {
+            return bad(format!("model_scale {:?}: must be a positive, finite number", self.model_scale));
         }
         if self.obs_len < 3 || self.pred_len < 2 || self.traj_dim != 2 {
             return bad("obs_len ≥ 3, pred_len ≥ 2 and traj_dim = 2 are required".into());
@@ -437,10 +446,15 @@ impl TrainConfig {
         self.dataset.parse().expect("validated")
     }
 
+    /// `model_scale`, or the dataset's.
+    pub fn model_scale(&self) -> f64 {
+        self.model_scale.unwrap_or_else(|| self.dataset().model_scale())
+    }
+
     /// `static_dist`, or the dataset's official value, in the model's units (the data's divided
     /// by `Dataset::model_scale`: 0.326 on SDD and GCS, as the author's loader has it).
     pub fn static_dist(&self) -> f64 {
-        self.static_dist.unwrap_or_else(|| self.dataset().static_dist() / self.dataset().model_scale())
+        self.static_dist.unwrap_or_else(|| self.dataset().static_dist() / self.model_scale())
     }
 
     /// Whether a run with `epochs_done` epochs whose best was `best_epoch` stops here under

@@ -413,16 +413,16 @@ fn build_pecnet(path: &nn::Path, config: &TrainConfig) -> Result<Box<dyn Euclide
         other => return Err(Error::Config(format!("pecnet needs pecnet sizes, not {}", other.name()))),
     };
     let (obs_len, pred_len) = (config.obs_len as i64, config.pred_len as i64);
-    Ok(Box::new(pecnet(EuclideanPecnet::new(path, obs_len, pred_len, &sizes, pecnet_data_scale(config.dataset())))?))
+    Ok(Box::new(pecnet(EuclideanPecnet::new(path, obs_len, pred_len, &sizes, pecnet_data_scale(config)))?))
 }
 
-/// PECNet's `data_scale` on a dataset, for the model's units: NPSN's 170 on ETH/UCY (metres); on
-/// the pixel datasets the original's SDD value for pixels, 1.86, times the `model_scale` that
+/// PECNet's `data_scale` under a config, for the model's units: NPSN's 170 on ETH/UCY (metres);
+/// on the pixel datasets the original's SDD value for pixels, 1.86, times the `model_scale` that
 /// divided them (the network sees the values of the original's pixel inputs; GCS, in pixels like
 /// SDD, was never run by PECNet's authors).
-pub fn pecnet_data_scale(dataset: Dataset) -> f64 {
-    match dataset {
-        Dataset::Sdd | Dataset::Gcs => et_pecnet::DATA_SCALE_SDD * dataset.model_scale(),
+pub fn pecnet_data_scale(config: &TrainConfig) -> f64 {
+    match config.dataset() {
+        Dataset::Sdd | Dataset::Gcs => et_pecnet::DATA_SCALE_SDD * config.model_scale(),
         Dataset::Eth | Dataset::Hotel | Dataset::Univ | Dataset::Zara1 | Dataset::Zara2 => {
             et_pecnet::DATA_SCALE_ETH_UCY
         }

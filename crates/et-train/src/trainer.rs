@@ -329,7 +329,7 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
         }
     };
     let started = Instant::now();
-    let scale = config.dataset().model_scale();
+    let scale = config.model_scale();
     let train_data = to_model_units(load_split(config, Split::Train, options.scene_limit)?, scale);
     let val_data = to_model_units(load_split(config, Split::Val, options.scene_limit)?, scale);
     phase(format!(
@@ -566,8 +566,8 @@ fn run_epochs(
             "loss {loss:.4} ({})  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
             terms.join(" + "),
             match (config.space, config.dataset()) {
-                (Space::Et, d) if d.model_scale() == 1.0 => format!(" {}", d.unit()),
-                (Space::Et, d) => format!(" {} ÷ {}", d.unit(), d.model_scale()),
+                (Space::Et, d) if config.model_scale() == 1.0 => format!(" {}", d.unit()),
+                (Space::Et, d) => format!(" {} ÷ {}", d.unit(), config.model_scale()),
                 (Space::Euclidean, _) => String::new(),
             },
             record.best_epoch.unwrap_or(epoch),
@@ -919,7 +919,7 @@ impl Trained {
                         fut: scene.fut.clone(),
                         nonlinear: scene.nonlinear.clone(),
                         noisy_obs,
-                        collision_distance: COLLISION_DISTANCE * self.config.dataset().model_scale(),
+                        collision_distance: COLLISION_DISTANCE * self.config.model_scale(),
                     })
                 })
                 .collect()
@@ -945,7 +945,7 @@ impl Trained {
         obs: ndarray::ArrayView3<f64>,
         fut: Option<ndarray::ArrayView3<f64>>,
     ) -> Result<(ndarray::Array4<f64>, Option<ProtocolMetrics>)> {
-        let scale = self.config.dataset().model_scale();
+        let scale = self.config.model_scale();
         let (obs, fut) = (obs.mapv(|v| v / scale), fut.map(|f| f.mapv(|v| v / scale)));
         let (obs, fut) = (obs.view(), fut.as_ref().map(|f| f.view()));
         let n = obs.shape()[0] as i64;

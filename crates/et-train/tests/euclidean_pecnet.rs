@@ -60,8 +60,11 @@ fn the_pecnet_recipe_is_adam_3e_4_constant_650_epochs_on_batches_of_512_pedestri
     assert_eq!(TrainConfig::from_json(&written, "written.json").expect("reads"), parsed, "{written}");
     // data_scale 170 on ETH/UCY (NPSN's optimal_ethucy.yaml); on SDD the original's 1.86 for
     // pixels, times the 20 that the models' inputs are divided by (docs/pixels.md).
-    assert_eq!(et_train::pecnet_data_scale(et_data::Dataset::Zara1), 170.0);
-    assert!((et_train::pecnet_data_scale(et_data::Dataset::Sdd) - 1.86 * 20.0).abs() < 1e-12);
+    assert_eq!(et_train::pecnet_data_scale(&config), 170.0);
+    let sdd = TrainConfig::euclidean("sdd", "pecnet").expect("recipe");
+    assert!((et_train::pecnet_data_scale(&sdd) - 1.86 * 20.0).abs() < 1e-12);
+    let raw = TrainConfig { model_scale: Some(1.0), ..sdd };
+    assert!((et_train::pecnet_data_scale(&raw) - 1.86).abs() < 1e-12, "the original's, on raw pixels");
 
     // One epoch's optimizer steps are the batches of the rule: whole shuffled scenes until ≥ 512
     // pedestrians, the last batch kept.

@@ -15,6 +15,11 @@ fn sdd_models_train_on_pixels_over_twenty_and_report_pixels() {
     assert_eq!(scale, 20.0);
     assert!((config.static_dist() - 0.326).abs() < 1e-12, "the author's threshold in the models' units");
     assert_eq!(TrainConfig { dataset: "eth".into(), ..config.clone() }.static_dist(), Dataset::Eth.static_dist());
+    let raw = TrainConfig { model_scale: Some(1.0), ..config.clone() };
+    assert!((raw.static_dist() - 6.52).abs() < 1e-12, "a study on raw pixels keeps the threshold in pixels");
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(TrainConfig { model_scale: Some(bad), ..config.clone() }.validated().is_err(), "model_scale {bad}");
+    }
 
     let val = load_split(&config, Split::Val, Some(SCENES)).expect("val loads");
     let scaled = to_model_units(val.clone(), scale);
