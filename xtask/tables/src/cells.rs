@@ -178,6 +178,14 @@ impl Cell {
     /// The training recipe of this cell: the reference's for the backbone in ET space, the
     /// original's in Euclidean space; `epochs` overrides the epoch count.
     pub fn config(&self, epochs: Option<usize>) -> Result<TrainConfig> {
+        if (self.space, self.backbone.as_str()) == (Space::Euclidean, "agentformer") {
+            bail!(
+                "cell {}: the original AgentFormer trains in two runs (the VAE, then DLow on the frozen \
+                 VAE, `\"agentformer\": {{\"stage\": …}}` in the config) that cells do not chain yet; \
+                 train it with `eigentraj train --config`",
+                self.name()
+            );
+        }
         let mut config = match self.space {
             Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
             Space::Euclidean => TrainConfig::euclidean(&self.dataset, &self.backbone)
