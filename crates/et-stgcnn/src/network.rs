@@ -104,13 +104,15 @@ impl SocialStgcnn {
         let t = self.tcn_bn_out.forward_t(&t, train);
         let r = self.residual_bn.forward_t(&self.residual_conv.forward(v), train);
         let x = self.block_prelu.forward(&(t + r));
-        // The original *views* (1, C, T, N) memory as (1, T, C, N): not a transpose.
-        let x = x.view([1, seq_len, out_channels, n]);
+        // The original *views* (1, C, T, N) memory as (1, T, C, N): not a transpose. `reshape`
+        // is that view wherever one exists; with N = 1 the strides of size-1 axes can rule a
+        // view out, and it copies in the same order instead.
+        let x = x.reshape([1, seq_len, out_channels, n]);
         let mut x = self.txp_in_prelu.forward(&self.txp_in.forward(&x));
         for (layer, prelu) in &self.txp_residual {
             x = prelu.forward(&layer.forward(&x)) + x;
         }
-        self.txp_out.forward(&x).view([1, out_channels, pred_len, n])
+        self.txp_out.forward(&x).reshape([1, out_channels, pred_len, n])
     }
 }
 

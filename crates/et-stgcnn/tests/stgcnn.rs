@@ -55,6 +55,17 @@ fn euclidean_stgcnn_outputs_gaussians_and_samples_paths() {
 }
 
 #[test]
+fn a_scene_of_one_pedestrian_is_forecast_too() {
+    // SDD's test windows of one pedestrian (`cargo xtask study sdd-tracks`): the reinterpreting
+    // views of the network met strides they could not view.
+    let vs = VarStore::new(Device::Cpu);
+    let model = EuclideanStgcnn::new(&vs.root(), 8, 12);
+    let rel = Tensor::randn([8, 1, 2], (Kind::Float, Device::Cpu));
+    let params = model.forward(&rel, &EuclideanStgcnn::adjacency(&rel), false);
+    assert_eq!(params.size(), [12, 1, 5]);
+}
+
+#[test]
 fn convolutions_use_pytorch_default_initialisation() {
     let vs = VarStore::new(Device::Cpu);
     let _model = EuclideanStgcnn::new(&vs.root(), 8, 12);
