@@ -135,6 +135,33 @@ impl EtState {
         Ok(out)
     }
 
+    /// What the model sees of an observation: each pedestrian's group (moving or static), its
+    /// normalisation from its own observation, and its observed ET coefficients under its
+    /// group's basis (reference §3.1 steps 1–2).
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)` → `coeffs` `(k, N)`, N parameters and flags.
+    pub fn observe(&self, obs: ArrayView3<f64>) -> Result<Observed> {
+        let n = obs.shape()[0];
+        let moving = self.space.moving_mask(obs);
+        let mut coeffs = Array2::zeros((self.k(), n));
+        let mut params = vec![None; n];
+        for group in [true, false] {
+            let rows: Vec<usize> = (0..n).filter(|&i| moving[i] == group).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let descriptor = self.space.group_of(group);
+            let (group_coeffs, group_params) = descriptor.project_obs(obs.select(Axis(0), &rows).view())?;
+            for (j, &i) in rows.iter().enumerate() {
+                coeffs.column_mut(i).assign(&group_coeffs.column(j));
+                params[i] = Some(group_params[j]);
+            }
+        }
+        let params = params.into_iter().map(|p| p.expect("every pedestrian is in a group")).collect();
+        Ok(Observed { coeffs, params, moving })
+    }
+
     /// Rank k.
     pub fn k(&self) -> usize {
         self.space.moving.k()
@@ -144,6 +171,20 @@ impl EtState {
     pub fn samples(&self) -> usize {
         self.anchors.moving.centers().ncols()
     }
+}
+
+/// An observation as the model sees it ([`EtState::observe`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observed {
+    /// The observed ET coefficients, one column per pedestrian.
+    ///
+    /// # Shapes
+    /// `(k, N)`
+    pub coeffs: Array2<f64>,
+    /// Each pedestrian's normalisation (its group's mode, parameters from its observation).
+    pub params: Vec<NormParams>,
+    /// Whether each pedestrian is in the moving group (else the static one).
+    pub moving: Vec<bool>,
 }
 
 /// A batch converted for the model once: its ET input, per-pedestrian bases, anchors and
@@ -232,32 +273,25 @@ impl EigenTrajectory {
             )));
         }
         let (k, samples) = (self.state.k(), self.state.samples());
-        let mask = self.state.space.moving_mask(obs);
-        let mut c_obs = Array2::zeros((k, n));
+        let Observed { coeffs: c_obs, params, moving: mask } = self.state.observe(obs)?;
         let mut c_fut = Array2::zeros((k, n));
-        let mut params = vec![None; n];
-        for moving in [true, false] {
-            let rows: Vec<usize> = (0..n).filter(|&i| mask[i] == moving).collect();
-            if rows.is_empty() {
-                continue;
-            }
-            let descriptor = self.state.space.group_of(moving);
-            let group_obs = obs.select(Axis(0), &rows);
-            let (coeffs, group_params) = descriptor.project_obs(group_obs.view())?;
-            let future =
-                fut.map(|f| descriptor.project_future(f.select(Axis(0), &rows).view(), &group_params)).transpose()?;
-            for (j, &i) in rows.iter().enumerate() {
-                c_obs.column_mut(i).assign(&coeffs.column(j));
-                if let Some(future) = &future {
+        if let Some(fut) = fut {
+            for moving in [true, false] {
+                let rows: Vec<usize> = (0..n).filter(|&i| mask[i] == moving).collect();
+                if rows.is_empty() {
+                    continue;
+                }
+                let group_params: Vec<NormParams> = rows.iter().map(|&i| params[i]).collect();
+                let descriptor = self.state.space.group_of(moving);
+                let future = descriptor.project_future(fut.select(Axis(0), &rows).view(), &group_params)?;
+                for (j, &i) in rows.iter().enumerate() {
                     c_fut.column_mut(i).assign(&future.column(j));
                 }
-                params[i] = Some(group_params[j]);
             }
         }
-        let params: Vec<NormParams> = params.into_iter().map(|p| p.expect("every pedestrian is in a group")).collect();
 
         let last_obs = obs.index_axis(Axis(1), obs.shape()[1] - 1).to_owned();
-        let x = Tensor::cat(&[tensor2(&c_obs), centred_origins(&last_obs)], 0).to_device(self.device);
+        let x = backbone_input(&c_obs, &last_obs).to_device(self.device);
 
         let per_ped = |f: &dyn Fn(bool) -> Tensor| Tensor::stack(&mask.iter().map(|&m| f(m)).collect::<Vec<_>>(), 0);
         let u_moving = tensor2(&self.state.space.moving.pred.vectors().to_owned());
@@ -267,12 +301,7 @@ impl EigenTrajectory {
         let u_pred = per_ped(&|m| if m { u_moving.shallow_clone() } else { u_static.shallow_clone() });
         let anchors = per_ped(&|m| if m { a_moving.shallow_clone() } else { a_static.shallow_clone() });
         debug_assert_eq!(anchors.size(), [n as i64, k as i64, samples as i64]);
-        let denorm: Vec<f32> = params
-            .iter()
-            .flat_map(|p| [p.cos / p.scale, p.sin / p.scale, -p.sin / p.scale, p.cos / p.scale])
-            .map(|v| v as f32)
-            .collect();
-        let origin: Vec<f32> = params.iter().flat_map(|p| p.origin).map(|v| v as f32).collect();
+        let (denorm, origin) = frame_tensors(&params);
         let targets = fut.map(|f| {
             let t = f.shape()[1] as i64;
             let gt: Vec<f32> = f.iter().map(|&v| v as f32).collect();
@@ -296,8 +325,8 @@ impl EigenTrajectory {
             input: EtInput { x, prepared, scene_sizes },
             u_pred: on(u_pred),
             anchors: on(anchors),
-            denorm: on(Tensor::from_slice(&denorm).view([n as i64, 2, 2])),
-            origin: on(Tensor::from_slice(&origin).view([n as i64, 1, 2])),
+            denorm: on(denorm),
+            origin: on(origin),
             last_obs,
             targets: targets.map(|t| Targets {
                 coeffs: on(t.coeffs),
@@ -377,6 +406,31 @@ impl EigenTrajectory {
         let errors = diff.view([n, t, 2, s]).norm_scalaropt_dim(2, [2], false) * &targets.inv_scale; // (N, T, S)
         Ok(wta_loss(&coeff_dist, &errors))
     }
+}
+
+/// The backbone's input `X = [C_obs ; o]` (reference §3.1 steps 3–4): the observed coefficients
+/// over the origins of [`centred_origins`], float32.
+///
+/// # Shapes
+/// `coeffs`: `(k, N)`, `last_obs`: `(N, 2)` → `(k + 2, N)`.
+pub fn backbone_input(coeffs: &Array2<f64>, last_obs: &Array2<f64>) -> Tensor {
+    Tensor::cat(&[tensor2(coeffs), centred_origins(last_obs)], 0)
+}
+
+/// Each pedestrian's way back from its normalised frame, as float32 tensors: `Rᵀ / s`, so that
+/// world = normalised · `denorm` + `origin` (row-vector points).
+///
+/// # Shapes
+/// N parameters → `denorm` `(N, 2, 2)`, `origin` `(N, 1, 2)`.
+pub fn frame_tensors(params: &[NormParams]) -> (Tensor, Tensor) {
+    let n = params.len() as i64;
+    let denorm: Vec<f32> = params
+        .iter()
+        .flat_map(|p| [p.cos / p.scale, p.sin / p.scale, -p.sin / p.scale, p.cos / p.scale])
+        .map(|v| v as f32)
+        .collect();
+    let origin: Vec<f32> = params.iter().flat_map(|p| p.origin).map(|v| v as f32).collect();
+    (Tensor::from_slice(&denorm).view([n, 2, 2]), Tensor::from_slice(&origin).view([n, 1, 2]))
 }
 
 /// The backbone's origin rows: each pedestrian's last observed position minus the mean over the

@@ -139,12 +139,17 @@ impl SceneGraph {
 
 /// The ET bridge: input `(k + 2, N)`, output `(k, N, S)`. Parameter paths are the official
 /// module names under `baseline_model`.
+///
+/// [`with_head`](Self::with_head) builds the same network on the same input with another output
+/// (Table 4's "+ Observed trajectory": the original's `(T_pred, N, 5)` Gaussian head).
 #[derive(Debug)]
 pub struct EtSgcn {
     adjacency: SparseWeightedAdjacency,
     gcn: SparseGcn,
     head: Head,
     k: i64,
+    /// Output rows and channels: `(k, S)` for the bridge.
+    output: (i64, i64),
 }
 
 impl EtSgcn {
@@ -155,7 +160,20 @@ impl EtSgcn {
     /// If `k` or `samples` is not positive or [`SgcnConfig::validate`] rejects `config` (the
     /// registry validates first).
     pub fn new(path: &nn::Path, k: i64, samples: i64, config: &SgcnConfig) -> Self {
-        assert!(k > 0 && samples > 0, "SGCN needs k > 0 and S > 0, got k = {k}, S = {samples}");
+        Self::with_head(path, k, k, samples, config)
+    }
+
+    /// The network on the ET input `(k + 2, N)` with an output of `rows` × N × `channels`: the
+    /// TCN maps the k + 2 input rows to `rows` and the output layer gives `channels` values
+    /// (the bridge: k rows, S channels).
+    ///
+    /// # Panics
+    /// If a size is not positive or [`SgcnConfig::validate`] rejects `config`.
+    pub fn with_head(path: &nn::Path, k: i64, rows: i64, channels: i64, config: &SgcnConfig) -> Self {
+        assert!(
+            k > 0 && rows > 0 && channels > 0,
+            "SGCN needs positive sizes, got k = {k}, {rows} output rows of {channels} channels"
+        );
         if let Err(message) = config.validate() {
             panic!("invalid SGCN sizes {config:?}: {message}");
         }
@@ -163,15 +181,33 @@ impl EtSgcn {
         Self {
             adjacency: SparseWeightedAdjacency::new(path / "sparse_weighted_adjacency_matrices", seq_len, 1, 1, config),
             gcn: SparseGcn::new(path / "stsgcn", 1, config),
-            head: Head::new(path, config, seq_len, k, samples),
+            head: Head::new(path, config, seq_len, rows, channels),
             k,
+            output: (rows, channels),
         }
+    }
+
+    /// One scene's output, checked: for the bridge, the corrections of [`Backbone::forward`].
+    ///
+    /// # Errors
+    /// [`et_backbone::Error::Shape`] unless `x` is float32 `(k + 2, N)`.
+    ///
+    /// # Shapes
+    /// `x`: `(k + 2, N)` → `(rows, N, channels)` ([`with_head`](Self::with_head)).
+    pub fn forward_scene(&self, x: &Tensor, train: bool) -> et_backbone::Result<Tensor> {
+        self.check_x(x)?;
+        Ok(self.scene_forward(x, train, &mut Trace::off()))
+    }
+
+    /// Output rows and channels per pedestrian (`(k, S)` for the bridge).
+    pub fn output_size(&self) -> (i64, i64) {
+        self.output
     }
 
     /// One scene through the network.
     ///
     /// # Shapes
-    /// `x`: `(k + 2, N)` → `(k, N, S)`.
+    /// `x`: `(k + 2, N)` → `(rows, N, channels)`: `(k, N, S)` for the bridge.
     fn scene_forward(&self, x: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
         let graph = SceneGraph::of(x);
         let nodes = graph.v.squeeze_dim(0);

@@ -88,9 +88,9 @@ fn euclidean_group(c: &mut Criterion, name: &str, scenes: &[Scene]) {
     let recipe = euclidean_recipe(name).expect("a Euclidean model");
     let config = recipe.config("eth");
     let vars = VarStore::new(tch::Device::Cpu);
-    let model = build_euclidean(&config, &vars).expect("builds");
+    let model = build_euclidean(&config, &vars, None).expect("builds");
     let scenes: Vec<EuclideanScene> =
-        scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu)).collect();
+        scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu).expect("scene")).collect();
     let refs: Vec<&EuclideanScene> = scenes.iter().collect();
     let mut optimizer = recipe.optimizer(&vars, &config);
     let mut group = c.benchmark_group(format!("euclidean-{name} per scene"));

@@ -414,7 +414,7 @@ impl EuclideanModel for EuclideanAgentformer {
         let scenes = kept
             .iter()
             .map(|s| EuclideanScene::of_positions(s.past.view(), Some(s.future.view()), self, device))
-            .collect();
+            .collect::<Result<_>>()?;
         Ok(Some(scenes))
     }
 

@@ -139,6 +139,18 @@ pub enum Anchoring {
     None,
 }
 
+/// What a Euclidean model observes ([`TrainConfig::input`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputSpace {
+    /// The original's observed displacements.
+    #[default]
+    Euclidean,
+    /// The ET input `X = [C_obs ; o]` of the method, with the original's output (Table 4's
+    /// "+ Observed trajectory"; SGCN only).
+    Et,
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
 /// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -233,6 +245,11 @@ pub struct TrainConfig {
     /// Table 4's "+ Predicted trajectory", ET output without anchors).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub anchors: Option<Anchoring>,
+    /// Euclidean space only: what the original model observes (`"euclidean"`, unset: its own
+    /// input; `"et"`: the ET input with the original's Gaussian output, Table 4's "+ Observed
+    /// trajectory", built for `baseline: sgcn`; docs/ablations.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub input: Option<InputSpace>,
     /// The Euclidean AgentFormer's stage and its §7 reductions ([`AgentformerRun`]); only with
     /// `baseline: agentformer` in Euclidean space, where unset is stage 1 without reductions.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -277,6 +294,7 @@ impl Default for TrainConfig {
             batching: None,
             backbone: None,
             anchors: None,
+            input: None,
             agentformer: None,
             kmeans: None,
             patience: None,
@@ -367,6 +385,25 @@ impl TrainConfig {
                 return bad("the agentformer section is for baseline agentformer in Euclidean space".into());
             }
             _ => {}
+        }
+        if self.et_input() {
+            let built = self.space == Space::Euclidean
+                && crate::euclidean::recipe_of(&self).is_ok_and(crate::euclidean::EuclideanRecipe::has_et_input);
+            if !built {
+                let mut names: Vec<&str> =
+                    crate::euclidean::EUCLIDEAN_RECIPES.iter().filter(|r| r.has_et_input()).map(|r| r.name).collect();
+                names.dedup();
+                return bad(format!(
+                    "input \"et\" (the ET input with the original's output) is built for the Euclidean {} only, \
+                     not for {} in {} space",
+                    names.join(", "),
+                    self.baseline,
+                    match self.space {
+                        Space::Et => "ET",
+                        Space::Euclidean => "Euclidean",
+                    }
+                ));
+            }
         }
         if self.model_scale.is_some_and(|scale| !(scale.is_finite() && scale > 0.0)) {
             return bad(format!("model_scale {:?}: must be a positive, finite number", self.model_scale));
@@ -470,6 +507,11 @@ impl TrainConfig {
     /// The dataset.
     pub fn dataset(&self) -> et_data::Dataset {
         self.dataset.parse().expect("validated")
+    }
+
+    /// Whether a Euclidean model observes the ET input (`"input": "et"`).
+    pub fn et_input(&self) -> bool {
+        self.input == Some(InputSpace::Et)
     }
 
     /// `model_scale`, or the dataset's.

@@ -29,6 +29,8 @@ use std::ops::Range;
 use std::path::Path;
 
 use et_data::{Dataset, Scene, Split, SplitData, collated_batches};
+use et_descriptor::NormParams;
+use et_model::EtState;
 use et_pecnet::EuclideanPecnet;
 use et_sgcn::EuclideanSgcn;
 use et_stgcnn::EuclideanStgcnn;
@@ -113,6 +115,28 @@ pub trait EuclideanModel {
         None
     }
 
+    /// For a model that observes each pedestrian in its normalised frame (Table 4's "+ Observed
+    /// trajectory": the ET input), its per-scene input and those frames, computed once per scene
+    /// and kept in its [`EuclideanScene`]; the scene's future displacements are then taken in
+    /// those frames, and the default [`forecast`](Self::forecast) maps the sampled paths back.
+    /// `None` (the default): the model sees world coordinates.
+    ///
+    /// # Errors
+    /// What normalising the observation fails with.
+    ///
+    /// # Shapes
+    /// `obs`: `(N, T_obs, 2)`.
+    fn normalised_observation(&self, obs: ndarray::ArrayView3<f64>) -> Result<Option<NormalisedObservation>> {
+        let _ = obs;
+        Ok(None)
+    }
+
+    /// The fitted ET state the model observes through, stored in its checkpoints; `None` (the
+    /// default) for the originals.
+    fn et_state(&self) -> Option<&EtState> {
+        None
+    }
+
     /// Raw `(μx, μy, log σx, log σy, atanh ρ)` of every future displacement (§0.2), for
     /// `et_loss::bivariate_nll` and [`sample_paths`]. `train` selects the training behaviour
     /// (batch statistics, dropout). The default is an error: the model has no such head.
@@ -188,15 +212,19 @@ pub trait EuclideanModel {
 
     /// `samples` futures of every pedestrian of a scene in world coordinates, drawn from
     /// libtorch's global generator, and the model's own protocol where it has one (the test path
-    /// runs it without gradients). The default samples the Gaussians ([`sample_paths`]) and has no
-    /// protocol of its own.
+    /// runs it without gradients). The default samples the Gaussians ([`sample_paths`]) from the
+    /// last observed position, or, in a scene with normalised frames, from each frame's origin and
+    /// maps the paths back to world coordinates; it has no protocol of its own.
     ///
     /// # Shapes
     /// `scene.obs()`: `(N, T_obs, 2)` → `futures` `(S, N, T_pred, 2)`.
     fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
         let params = self.forward(scene, false)?;
-        let last = scene.obs.select(1, scene.obs.size()[1] - 1);
-        Ok(Forecast { futures: sample_paths(&params, &last, samples), protocol: None })
+        let futures = match &scene.frame {
+            Some(frame) => frame.to_world(&sample_paths(&params, &frame.origin.zeros_like().squeeze_dim(1), samples)),
+            None => sample_paths(&params, &scene.obs.select(1, scene.obs.size()[1] - 1), samples),
+        };
+        Ok(Forecast { futures, protocol: None })
     }
 }
 
@@ -412,6 +440,9 @@ pub struct EuclideanRecipe {
     tailor: Option<fn(&mut TrainConfig)>,
     /// The network under `path`, for a validated config (windows and sizes).
     build: fn(&nn::Path, &TrainConfig) -> Result<Box<dyn EuclideanModel>>,
+    /// The same model's output on the ET input of a fitted state (`"input": "et"`), where it is
+    /// built (SGCN, Table 4's "+ Observed trajectory").
+    build_et_input: Option<fn(&nn::Path, &TrainConfig, EtState) -> Result<Box<dyn EuclideanModel>>>,
 }
 
 impl fmt::Debug for EuclideanRecipe {
@@ -483,6 +514,7 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
         val_label: "val NLL",
         tailor: None,
         build: build_stgcnn,
+        build_et_input: None,
     },
     EuclideanRecipe {
         name: "sgcn",
@@ -499,6 +531,7 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
         val_label: "val NLL",
         tailor: None,
         build: build_sgcn,
+        build_et_input: Some(crate::et_input::build),
     },
     EuclideanRecipe {
         name: "pecnet",
@@ -515,6 +548,7 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
         val_label: "val ADE (PECNet protocol)",
         tailor: None,
         build: build_pecnet,
+        build_et_input: None,
     },
     EuclideanRecipe {
         name: "agentformer",
@@ -531,6 +565,7 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
         val_label: crate::agentformer::VAL_LABEL,
         tailor: Some(crate::agentformer::tailor_vae),
         build: crate::agentformer::build,
+        build_et_input: None,
     },
     EuclideanRecipe {
         name: "agentformer",
@@ -547,6 +582,7 @@ pub static EUCLIDEAN_RECIPES: [EuclideanRecipe; 5] = [
         val_label: crate::agentformer::VAL_LABEL,
         tailor: Some(crate::agentformer::tailor_dlow),
         build: crate::agentformer::build,
+        build_et_input: None,
     },
 ];
 
@@ -619,19 +655,42 @@ impl EuclideanRecipe {
         }
     }
 
+    /// Whether the model is also built on the ET input (`"input": "et"`).
+    pub fn has_et_input(&self) -> bool {
+        self.build_et_input.is_some()
+    }
+
     /// The network of a validated `config`, its weights in `vars` initialised from the config's
-    /// seed (under the process-wide generator lock, as `build_model` does).
+    /// seed (under the process-wide generator lock, as `build_model` does); with `et_input`, the
+    /// model observes through that fitted ET state (`"input": "et"`).
     ///
     /// # Errors
-    /// [`Error::Config`] for sizes or windows the model cannot be built with.
-    pub fn build(&self, config: &TrainConfig, vars: &VarStore) -> Result<Box<dyn EuclideanModel>> {
-        seeded(config.seed as i64, || (self.build)(&vars.root(), config))
+    /// [`Error::Config`] for sizes or windows the model cannot be built with, or for an ET state
+    /// given to a model without an ET-input variant.
+    pub fn build(
+        &self,
+        config: &TrainConfig,
+        vars: &VarStore,
+        et_input: Option<EtState>,
+    ) -> Result<Box<dyn EuclideanModel>> {
+        match (et_input, self.build_et_input) {
+            (None, _) => seeded(config.seed as i64, || (self.build)(&vars.root(), config)),
+            (Some(state), Some(build)) => seeded(config.seed as i64, || build(&vars.root(), config, state)),
+            (Some(_), None) => {
+                Err(Error::Config(format!("the Euclidean {} is not built on the ET input (\"input\": \"et\")", self.name)))
+            }
+        }
     }
 }
 
-/// The Euclidean baseline a validated config names ([`EuclideanRecipe::build`]).
-pub fn build_euclidean(config: &TrainConfig, vars: &VarStore) -> Result<Box<dyn EuclideanModel>> {
-    recipe_of(config)?.build(config, vars)
+/// The Euclidean baseline a validated config names ([`EuclideanRecipe::build`]), observing through
+/// `et_input` where the config asks for the ET input.
+pub fn build_euclidean(
+    config: &TrainConfig,
+    vars: &VarStore,
+    et_input: Option<EtState>,
+) -> Result<Box<dyn EuclideanModel>> {
+    recipe_of(config)?.build(config, vars, et_input)
 }
 
 /// The shared sampler (§0.2): `samples` independent draws of every displacement from libtorch's
@@ -643,8 +702,38 @@ pub fn sample_paths(params: &Tensor, last_obs: &Tensor, samples: i64) -> Tensor 
     EuclideanStgcnn::sample_paths(params, last_obs, samples)
 }
 
+/// What a model that observes in normalised frames derives from a scene
+/// ([`EuclideanModel::normalised_observation`]).
+pub struct NormalisedObservation {
+    /// The model's per-scene input (the ET input `X = [C_obs ; o]`, `(k + 2, N)`), float32.
+    pub input: Tensor,
+    /// Each pedestrian's normalisation: the frame its future displacements are predicted in.
+    pub params: Vec<NormParams>,
+}
+
+/// The pedestrians' normalised frames of a scene, as the way back to world coordinates.
+struct Frames {
+    /// `(N, 2, 2)`: `Rᵀ / s` per pedestrian.
+    denorm: Tensor,
+    /// `(N, 1, 2)`: each frame's origin, the last observed position.
+    origin: Tensor,
+}
+
+impl Frames {
+    /// Paths in each pedestrian's frame, in world coordinates.
+    ///
+    /// # Shapes
+    /// `(S, N, T, 2)` → `(S, N, T, 2)`.
+    fn to_world(&self, paths: &Tensor) -> Tensor {
+        let [s, n, t, _] = paths.size()[..] else { unreachable!("(S, N, T, 2) paths") };
+        let per_ped = paths.permute([1, 0, 2, 3]).reshape([n, s * t, 2]);
+        (per_ped.bmm(&self.denorm) + &self.origin).view([n, s, t, 2]).permute([1, 0, 2, 3])
+    }
+}
+
 /// One scene in the Euclidean baselines' terms: positions, displacements, and what the model
-/// derives from them ([`EuclideanModel::scene_graph`]), float32 on the model's device.
+/// derives from them ([`EuclideanModel::scene_graph`], [`EuclideanModel::normalised_observation`]),
+/// float32 on the model's device.
 pub struct EuclideanScene {
     /// `(N, T_obs, 2)`, absolute.
     obs: Tensor,
@@ -652,20 +741,32 @@ pub struct EuclideanScene {
     fut: Option<Tensor>,
     /// `(T_obs, N, 2)`; the first observed displacement is 0, as in the original loader.
     rel_obs: Tensor,
-    /// The model's per-scene input, e.g. `(T_obs, N, N)` for Social-STGCNN.
+    /// The model's per-scene input, e.g. `(T_obs, N, N)` for Social-STGCNN, `(k + 2, N)` for the
+    /// ET input.
     graph: Option<Tensor>,
-    /// `(T_pred, N, 2)`; the first is the first future point minus the last observed one.
+    /// `(T_pred, N, 2)`; the first is the first future point minus the last observed one; in
+    /// each pedestrian's normalised frame where the scene has [`Frames`].
     rel_fut: Option<Tensor>,
+    /// The frames the model predicts in, for a model that observes in them.
+    frame: Option<Frames>,
 }
 
 impl EuclideanScene {
     /// Converts a scene with its future for `model` (once; reused every epoch).
-    pub fn new(scene: &Scene, model: &dyn EuclideanModel, device: Device) -> Self {
+    ///
+    /// # Errors
+    /// What the model's [`normalised_observation`](EuclideanModel::normalised_observation) fails
+    /// with.
+    pub fn new(scene: &Scene, model: &dyn EuclideanModel, device: Device) -> Result<Self> {
         Self::of_positions(scene.obs.view(), Some(scene.fut.view()), model, device)
     }
 
     /// An observation and, where known, its future (absolute positions): `fut = None` is an
     /// observation alone, to predict from.
+    ///
+    /// # Errors
+    /// What the model's [`normalised_observation`](EuclideanModel::normalised_observation) fails
+    /// with.
     ///
     /// # Shapes
     /// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)`.
@@ -674,17 +775,34 @@ impl EuclideanScene {
         fut: Option<ndarray::ArrayView3<f64>>,
         model: &dyn EuclideanModel,
         device: Device,
-    ) -> Self {
-        let (rel_obs, rel_fut) = displacements(obs, fut);
+    ) -> Result<Self> {
+        let (rel_obs, world_rel_fut) = displacements(obs, fut);
         let rel_obs = rel_obs.to_device(device);
-        let graph = model.scene_graph(&rel_obs);
-        Self {
+        let (graph, rel_fut, frame) = match model.normalised_observation(obs)? {
+            Some(NormalisedObservation { input, params }) => {
+                let normalise = |trajs: ndarray::ArrayView3<'_, f64>| {
+                    et_descriptor::normalize(trajs, &params).map_err(|e| Error::Model(e.into()))
+                };
+                let rel_fut = match fut {
+                    // The last observed point is each frame's origin, so the first normalised
+                    // displacement starts from 0.
+                    Some(fut) => displacements(normalise(obs)?.view(), Some(normalise(fut)?.view())).1,
+                    None => None,
+                };
+                let (denorm, origin) = et_model::frame_tensors(&params);
+                let frame = Frames { denorm: denorm.to_device(device), origin: origin.to_device(device) };
+                (Some(input.to_device(device)), rel_fut, Some(frame))
+            }
+            None => (model.scene_graph(&rel_obs), world_rel_fut, None),
+        };
+        Ok(Self {
             obs: positions(obs).to_device(device),
             fut: fut.map(|f| positions(f).to_device(device)),
             rel_obs,
             graph,
             rel_fut: rel_fut.map(|f| f.to_device(device)),
-        }
+            frame,
+        })
     }
 
     /// Pedestrians.
@@ -712,7 +830,8 @@ impl EuclideanScene {
         self.graph.as_ref()
     }
 
-    /// Future displacements, `(T_pred, N, 2)`, unless the scene is an observation alone.
+    /// Future displacements, `(T_pred, N, 2)`, unless the scene is an observation alone; in each
+    /// pedestrian's normalised frame for a model that observes in one.
     pub fn rel_fut(&self) -> Option<&Tensor> {
         self.rel_fut.as_ref()
     }
@@ -825,18 +944,20 @@ pub(crate) struct EuclideanLearner {
 
 impl EuclideanLearner {
     /// The model a validated `config` names, initialised from its seed (or restored from the
-    /// resumable snapshot `resumed`, weights and optimizer state), its frozen part loaded, with
-    /// its scenes converted once: the model's own items ([`EuclideanModel::own_scenes`], `limit`
-    /// keeping the first) or else the loaded windows.
+    /// resumable snapshot `resumed`, weights and optimizer state), observing through `et_input`
+    /// where the config asks for the ET input, its frozen part loaded, with its scenes converted
+    /// once: the model's own items ([`EuclideanModel::own_scenes`], `limit` keeping the first) or
+    /// else the loaded windows.
     pub(crate) fn new(
         config: &TrainConfig,
         mut vars: VarStore,
         resumed: Option<&Path>,
         [train, val]: [&SplitData; 2],
         limit: Option<usize>,
+        et_input: Option<EtState>,
     ) -> Result<Self> {
         let recipe = recipe_of(config)?;
-        let model = recipe.build(config, &vars)?;
+        let model = recipe.build(config, &vars, et_input)?;
         let frozen = model.load_frozen(&mut vars, resumed)?;
         let mut optimizer = recipe.optimizer(&vars, config);
         if let Some(snapshot) = resumed {
@@ -846,7 +967,7 @@ impl EuclideanLearner {
         let scenes = |split: Split, data: &SplitData| -> Result<Vec<EuclideanScene>> {
             Ok(match model.own_scenes(split, config, limit, device)? {
                 Some(own) => own,
-                None => data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect(),
+                None => data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect::<Result<_>>()?,
             })
         };
         let (train, val) = (scenes(Split::Train, train)?, scenes(Split::Val, val)?);
@@ -903,7 +1024,7 @@ impl Learner for EuclideanLearner {
     }
 
     fn extra_state(&self) -> Value {
-        Value::Null
+        self.model.et_state().map_or(Value::Null, crate::checkpoint::et_state_json)
     }
 
     fn frozen(&self) -> Value {

@@ -18,6 +18,7 @@ mod agentformer;
 mod checkpoint;
 mod config;
 mod error;
+mod et_input;
 mod euclidean;
 mod lock;
 mod optim;
@@ -42,10 +43,11 @@ pub use agentformer::{
     AgentformerRun, AgentformerStage, EuclideanAgentformer, REDUCED_LABEL, agentformer_label, agentformer_reductions,
 };
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
-pub use config::{Anchoring, Batching, Space, TrainConfig};
+pub use config::{Anchoring, Batching, InputSpace, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
-    BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, OptimizerKind,
+    BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, NormalisedObservation,
+    OptimizerKind,
     PECNET_VAL_PEDS, ProtocolMetrics, Schedule, accumulation_groups, build_euclidean, euclidean_accumulate,
     gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe, recipe_of as euclidean_recipe_of, sample_paths,
 };

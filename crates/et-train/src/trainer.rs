@@ -363,41 +363,10 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
         }
     }
     let mut vars = VarStore::new(options.device);
+    let data = [&train_data, &val_data];
     match config.space {
         Space::Et => {
-            let (state, record) = match (&record, &resumed) {
-                (Some(record), Some(snapshot)) => {
-                    let state = et_state_from_json(&record.et_state, snapshot)?;
-                    check_state(&state, config, &snapshot.join("state.json"))?;
-                    (state, record.clone())
-                }
-                _ => {
-                    let started = Instant::now();
-                    let (obs, fut) = et_data::stack_splits(&[&train_data, &val_data]);
-                    let anchors = AnchorParams::new(config.num_samples)
-                        .seed(config.seed)
-                        .algorithm(config.kmeans.unwrap_or_default());
-                    let (k, static_dist) = (config.k, config.static_dist());
-                    let (state, how) = match &options.state_cache {
-                        Some(dir) => {
-                            let (state, outcome) =
-                                StateCache::new(dir).fit(obs.view(), fut.view(), k, static_dist, &anchors)?;
-                            (state, format!("{outcome:?} in {}", dir.display()).to_lowercase())
-                        }
-                        None => (EtState::fit(obs.view(), fut.view(), k, static_dist, &anchors)?, "no cache".into()),
-                    };
-                    phase(format!(
-                        "ET descriptor and anchors of {} trajectories in {:.1} s ({how})",
-                        obs.shape()[0],
-                        started.elapsed().as_secs_f64()
-                    ));
-                    let state = match config.anchors.unwrap_or_default() {
-                        Anchoring::Kmeans => state,
-                        Anchoring::None => without_anchors(state),
-                    };
-                    (state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde"))
-                }
-            };
+            let (state, record) = run_state(config, record, resumed.as_deref(), data, options, &phase)?;
             let model = build_model(config, state, &vars)?;
             let mut optimizer = AdamW::new(vars.variables().into_iter().collect(), config.weight_decay);
             if let Some(snapshot) = &resumed {
@@ -413,18 +382,60 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             let mut learner = EtLearner { model, vars, optimizer, config: config.clone(), train, val };
             run_epochs(&mut learner, config, dir, record, options)
         }
+        Space::Euclidean if config.et_input() => {
+            let (state, record) = run_state(config, record, resumed.as_deref(), data, options, &phase)?;
+            let mut learner =
+                EuclideanLearner::new(config, vars, resumed.as_deref(), data, options.scene_limit, Some(state))?;
+            let record = RunRecord { val_metric: learner.val_metric().into(), ..record };
+            run_epochs(&mut learner, config, dir, record, options)
+        }
         Space::Euclidean => {
-            let data = [&train_data, &val_data];
-            let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), data, options.scene_limit)?;
+            let mut learner = EuclideanLearner::new(config, vars, resumed.as_deref(), data, options.scene_limit, None)?;
             let record = record.unwrap_or_else(|| RunRecord::fresh(0.0, learner.val_metric()));
             run_epochs(&mut learner, config, dir, record, options)
         }
     }
 }
 
-/// Checks a stored descriptor state against the config it is used with: k coefficients and S
-/// anchors in both groups, bases of `2·T × k` for the configured windows, finite values; the error
-/// names the file.
+/// The ET state of a run and its record: the resumed run's own, checked against the config, or
+/// else fitted on train + val (through the state cache where the options name one) in a fresh
+/// record that keeps the fitting time.
+fn run_state(
+    config: &TrainConfig,
+    record: Option<RunRecord>,
+    resumed: Option<&Path>,
+    [train, val]: [&SplitData; 2],
+    options: &RunOptions,
+    phase: &dyn Fn(String),
+) -> Result<(EtState, RunRecord)> {
+    if let (Some(record), Some(snapshot)) = (record, resumed) {
+        let state = et_state_from_json(&record.et_state, snapshot)?;
+        check_state(&state, config, &snapshot.join("state.json"))?;
+        return Ok((state, record));
+    }
+    let started = Instant::now();
+    let (obs, fut) = et_data::stack_splits(&[train, val]);
+    let anchors = AnchorParams::new(config.num_samples).seed(config.seed).algorithm(config.kmeans.unwrap_or_default());
+    let (k, static_dist) = (config.k, config.static_dist());
+    let (state, how) = match &options.state_cache {
+        Some(dir) => {
+            let (state, outcome) = StateCache::new(dir).fit(obs.view(), fut.view(), k, static_dist, &anchors)?;
+            (state, format!("{outcome:?} in {}", dir.display()).to_lowercase())
+        }
+        None => (EtState::fit(obs.view(), fut.view(), k, static_dist, &anchors)?, "no cache".into()),
+    };
+    phase(format!(
+        "ET descriptor and anchors of {} trajectories in {:.1} s ({how})",
+        obs.shape()[0],
+        started.elapsed().as_secs_f64()
+    ));
+    let state = match config.anchors.unwrap_or_default() {
+        Anchoring::Kmeans => state,
+        Anchoring::None => without_anchors(state),
+    };
+    Ok((state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde")))
+}
+
 /// The state with every anchor zero (config `"anchors": "none"`), stored so in the checkpoint.
 fn without_anchors(mut state: EtState) -> EtState {
     for anchors in [&mut state.anchors.moving, &mut state.anchors.stationary] {
@@ -433,6 +444,9 @@ fn without_anchors(mut state: EtState) -> EtState {
     state
 }
 
+/// Checks a stored descriptor state against the config it is used with: k coefficients and S
+/// anchors in both groups, bases of `2·T × k` for the configured windows, finite values; the error
+/// names the file.
 fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()> {
     let (k, s) = (config.k, config.num_samples);
     let groups = [
@@ -842,19 +856,18 @@ pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
     }
     let config = config.validated().map_err(|e| bad(e.to_string()))?;
     let mut vars = VarStore::new(device);
-    let state = match config.space {
-        Space::Et => {
-            let state = et_state_from_json(&record.et_state, &dir)?;
-            check_state(&state, &config, &dir.join("state.json"))?;
-            Some(state)
-        }
-        Space::Euclidean => None,
+    let state = if config.space == Space::Et || config.et_input() {
+        let state = et_state_from_json(&record.et_state, &dir)?;
+        check_state(&state, &config, &dir.join("state.json"))?;
+        Some(state)
+    } else {
+        None
     };
     // The initial weights are overwritten below; both builders draw them under the generator
     // lock, so loading cannot disturb seeded work on other threads.
-    let model = match state {
-        Some(state) => TrainedModel::Et(Box::new(build_model(&config, state, &vars)?)),
-        None => TrainedModel::Euclidean(build_euclidean(&config, &vars)?),
+    let model = match (config.space, state) {
+        (Space::Et, Some(state)) => TrainedModel::Et(Box::new(build_model(&config, state, &vars)?)),
+        (_, state) => TrainedModel::Euclidean(build_euclidean(&config, &vars, state)?),
     };
     checkpoint::load_weights(&dir, &mut vars)?;
     Ok(Trained { config, model, _vars: vars })
@@ -966,7 +979,7 @@ impl Trained {
                 (tch::no_grad(|| model.forward(&batch, false))?.futures, None)
             }
             TrainedModel::Euclidean(model) => {
-                let scene = EuclideanScene::of_positions(obs, fut, model.as_ref(), self._vars.device());
+                let scene = EuclideanScene::of_positions(obs, fut, model.as_ref(), self._vars.device())?;
                 let forecast = tch::no_grad(|| model.forecast(&scene, self.config.num_samples as i64))?;
                 (forecast.futures, forecast.protocol)
             }

@@ -135,9 +135,9 @@ fn the_scene_accumulation_steps_where_section_0_4_says() {
     let config = sgcn(1);
     let data = load_split(&config, Split::Train, Some(SCENES)).expect("loads");
     let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-    let model = build_euclidean(&config, &vars).expect("builds");
+    let model = build_euclidean(&config, &vars, None).expect("builds");
     let scenes: Vec<EuclideanScene> =
-        data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu)).collect();
+        data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu).expect("scene")).collect();
     assert!(scenes.iter().all(|s| s.graph().is_none() && s.rel_fut().is_some()));
     for (n, batch, expected) in [(20, 8, 3), (17, 8, 2), (16, 8, 2), (9, 8, 1), (8, 8, 1), (20, 128, 1), (1, 8, 0)] {
         let refs: Vec<&EuclideanScene> = scenes[..n].iter().collect();

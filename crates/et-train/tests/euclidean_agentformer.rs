@@ -116,7 +116,7 @@ fn the_recipes_are_the_specs_and_the_stride_keeps_every_nth_sample_of_each_recor
     }
     let expected: usize = per_recording.iter().map(|(_, n)| n.div_ceil(3)).sum();
     let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-    let model = build_euclidean(&strided, &vars).expect("builds");
+    let model = build_euclidean(&strided, &vars, None).expect("builds");
     let own = |split| model.own_scenes(split, &strided, None, tch::Device::Cpu).expect("loads").expect("own items");
     let (train, val) = (own(Split::Train), own(Split::Val));
     let val_samples = load_samples(&workspace().join("data"), Dataset::Zara1, Split::Val).expect("val samples");
@@ -266,7 +266,7 @@ fn the_parameter_bound_bounds_both_stages() {
         let dlow = TrainConfig { agentformer: Some(dlow_run(Path::new("unused"))), ..vae.clone() };
         for (config, count) in [(vae, vae_count), (dlow, vae_count + 591_872)] {
             let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-            let _model = build_euclidean(&config, &vars).expect("builds");
+            let _model = build_euclidean(&config, &vars, None).expect("builds");
             let actual: i64 = vars.variables().values().map(tch::Tensor::numel).map(|n| n as i64).sum();
             // The three sinusoid tables (200 × 256) are buffers among the variables.
             assert_eq!(actual, count + 3 * 200 * 256, "{dataset} {:?}: the spec's count", config.stage());

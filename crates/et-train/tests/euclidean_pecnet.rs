@@ -70,9 +70,9 @@ fn the_pecnet_recipe_is_adam_3e_4_constant_650_epochs_on_batches_of_512_pedestri
     // pedestrians, the last batch kept.
     let data = load_split(&config, Split::Train, None).expect("zara1 train");
     let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-    let model = build_euclidean(&config, &vars).expect("builds");
+    let model = build_euclidean(&config, &vars, None).expect("builds");
     let scenes: Vec<EuclideanScene> =
-        data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu)).collect();
+        data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), tch::Device::Cpu).expect("scene")).collect();
     let sizes: Vec<usize> = data.scenes.iter().map(|s| s.num_peds()).collect();
     let (peds, largest) = (sizes.iter().sum::<usize>(), *sizes.iter().max().expect("scenes"));
     let reversed: Vec<usize> = (0..scenes.len()).rev().collect();

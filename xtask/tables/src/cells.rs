@@ -7,7 +7,7 @@ use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{Anchoring, ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
+use et_train::{Anchoring, InputSpace, ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
@@ -93,9 +93,32 @@ pub struct Cell {
     /// Early stopping (a recorded recipe change, named in the cell: `…-p<P>`); `None` trains the
     /// reference's every epoch.
     pub patience: Option<usize>,
-    /// ET space only: the k-means anchors of the method, or none (Table 4's "+ Predicted
-    /// trajectory", named `<backbone>-et-noanchors-…`).
-    pub anchors: Anchoring,
+    /// The model of the space, or one of Table 4's steps between the two.
+    pub variant: Variant,
+}
+
+/// A cell's model: its space's own, or one of Table 4's steps from the original to the method
+/// (docs/ablations.md), named in the cell after the space.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Variant {
+    /// The method in ET space, the original in Euclidean space.
+    Model,
+    /// ET space with every anchor zero (Table 4's "+ Predicted trajectory"): `-et-noanchors-`.
+    NoAnchors,
+    /// The original's output on the ET input (Table 4's "+ Observed trajectory"):
+    /// `-euclidean-etinput-`.
+    EtInput,
+}
+
+impl Variant {
+    /// The name part after the space, and the space it belongs to.
+    fn tag(self) -> Option<(&'static str, Space)> {
+        match self {
+            Variant::Model => None,
+            Variant::NoAnchors => Some(("noanchors", Space::Et)),
+            Variant::EtInput => Some(("etinput", Space::Euclidean)),
+        }
+    }
 }
 
 /// `et` or `euclidean`.
@@ -134,26 +157,31 @@ pub fn check_datasets(names: &[String]) -> Result<()> {
 }
 
 impl Cell {
-    /// `<backbone>-<space>[-noanchors]-<dataset>-s<seed>[-p<patience>]`, the cell's folder name.
+    /// `<backbone>-<space>[-<variant>]-<dataset>-s<seed>[-p<patience>]`, the cell's folder name.
     pub fn name(&self) -> String {
         let patience = self.patience.map_or(String::new(), |p| format!("-p{p}"));
-        let anchors = if self.anchors == Anchoring::None { "-noanchors" } else { "" };
-        format!("{}-{}{anchors}-{}-s{}{patience}", self.backbone, space_name(self.space), self.dataset, self.seed)
+        let variant = self.variant.tag().map_or(String::new(), |(tag, _)| format!("-{tag}"));
+        format!("{}-{}{variant}-{}-s{}{patience}", self.backbone, space_name(self.space), self.dataset, self.seed)
     }
 
     /// Inverse of [`Cell::name`], checking each part.
     pub fn parse(name: &str) -> Result<Self> {
         let mut parts: Vec<&str> = name.split('-').collect();
-        let anchors = if parts.get(1) == Some(&"et") && parts.get(2) == Some(&"noanchors") {
+        let tagged = [Variant::NoAnchors, Variant::EtInput].into_iter().find(|variant| {
+            variant.tag().is_some_and(|(tag, space)| {
+                parts.get(1) == Some(&space_name(space)) && parts.get(2) == Some(&tag)
+            })
+        });
+        if tagged.is_some() {
             parts.remove(2);
-            Anchoring::None
-        } else {
-            Anchoring::Kmeans
-        };
+        }
+        let variant = tagged.unwrap_or(Variant::Model);
         let (backbone, space, dataset, seed, patience) = match parts[..] {
             [backbone, space, dataset, seed] => (backbone, space, dataset, seed, None),
             [backbone, space, dataset, seed, patience] => (backbone, space, dataset, seed, Some(patience)),
-            _ => bail!("cell {name:?}: expected <backbone>-<et[-noanchors]|euclidean>-<dataset>-s<seed>[-p<patience>]"),
+            _ => bail!(
+                "cell {name:?}: expected <backbone>-<et[-noanchors]|euclidean[-etinput]>-<dataset>-s<seed>[-p<patience>]"
+            ),
         };
         let patience = patience
             .map(|p| {
@@ -172,7 +200,30 @@ impl Cell {
             .strip_prefix('s')
             .and_then(|s| s.parse().ok())
             .with_context(|| format!("cell {name:?}: seed {seed:?} is not s<integer>"))?;
-        Ok(Self { backbone: backbone.into(), space, dataset: dataset.into(), seed, patience, anchors })
+        Ok(Self { backbone: backbone.into(), space, dataset: dataset.into(), seed, patience, variant })
+    }
+
+    /// The cell a `cell.json` record is of (its backbone, space, dataset, seed, patience, and the
+    /// variant its config trained); `None` for a record without those fields.
+    pub fn of_record(record: &Value) -> Option<Self> {
+        let space = match record["space"].as_str()? {
+            "et" => Space::Et,
+            "euclidean" => Space::Euclidean,
+            _ => return None,
+        };
+        let variant = match (record["config"]["anchors"].as_str(), record["config"]["input"].as_str()) {
+            (Some("none"), _) => Variant::NoAnchors,
+            (_, Some("et")) => Variant::EtInput,
+            _ => Variant::Model,
+        };
+        Some(Self {
+            backbone: record["backbone"].as_str()?.into(),
+            space,
+            dataset: record["dataset"].as_str()?.into(),
+            seed: record["seed"].as_u64()?,
+            patience: record["patience"].as_u64().map(|p| p as usize),
+            variant,
+        })
     }
 
     /// The training recipe of this cell: the reference's for the backbone in ET space, the
@@ -194,8 +245,10 @@ impl Cell {
         config.baseline = self.backbone.clone();
         config.seed = self.seed;
         config.patience = self.patience;
-        if self.anchors == Anchoring::None {
-            config.anchors = Some(Anchoring::None);
+        match self.variant {
+            Variant::Model => {}
+            Variant::NoAnchors => config.anchors = Some(Anchoring::None),
+            Variant::EtInput => config.input = Some(InputSpace::Et),
         }
         // Cells on SDD and GCS are a family of their own, begun after the k-means of
         // scikit-learn's algorithm landed: they use it (the reference's), not linfa's, which the
@@ -383,14 +436,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_cell_without_anchors_is_named_parsed_and_configured_as_such() {
+    fn table4s_variants_are_named_parsed_and_configured_as_such() {
         let cell = Cell::parse("sgcn-et-noanchors-zara1-s0-p20").expect("parses");
-        assert_eq!((cell.anchors, cell.space, cell.patience), (Anchoring::None, Space::Et, Some(20)));
+        assert_eq!((cell.variant, cell.space, cell.patience), (Variant::NoAnchors, Space::Et, Some(20)));
         assert_eq!(cell.name(), "sgcn-et-noanchors-zara1-s0-p20");
         assert_eq!(cell.config(None).expect("config").anchors, Some(Anchoring::None));
         let plain = Cell::parse("sgcn-et-zara1-s0-p20").expect("parses");
-        assert_eq!((plain.anchors, plain.config(None).expect("config").anchors), (Anchoring::Kmeans, None));
+        assert_eq!((plain.variant, plain.config(None).expect("config").anchors), (Variant::Model, None));
+        let et_input = Cell::parse("sgcn-euclidean-etinput-hotel-s0").expect("parses");
+        assert_eq!((et_input.variant, et_input.space, et_input.patience), (Variant::EtInput, Space::Euclidean, None));
+        assert_eq!(et_input.name(), "sgcn-euclidean-etinput-hotel-s0");
+        let config = et_input.config(None).expect("config");
+        assert_eq!((config.input, config.num_epochs, config.anchors), (Some(InputSpace::Et), 300, None));
         assert!(Cell::parse("sgcn-euclidean-noanchors-zara1-s0").is_err());
+        assert!(Cell::parse("sgcn-et-etinput-zara1-s0").is_err());
+        let error = format!("{:#}", Cell::parse("stgcnn-euclidean-etinput-zara1-s0").expect("parses").config(None).unwrap_err());
+        assert!(error.contains("Euclidean sgcn only"), "{error}");
     }
 
     #[test]
@@ -403,7 +464,7 @@ mod tests {
             dataset: dataset.into(),
             seed: 0,
             patience: Some(20),
-            anchors: Anchoring::Kmeans,
+            variant: Variant::Model,
         };
         let cells = [cell("eth"), cell("hotel")];
         let listed = missing_commands(&cells, &cells_dir, None, "cpu").expect("lists");
@@ -429,6 +490,20 @@ mod tests {
     }
 
     #[test]
+    fn a_record_names_its_cell_with_its_variant_and_patience() {
+        let record = |config: Value, patience: Value| {
+            json!({"backbone": "sgcn", "space": "et", "dataset": "univ", "seed": 0, "patience": patience, "config": config})
+        };
+        let name = |r: &Value| Cell::of_record(r).expect("a cell").name();
+        assert_eq!(name(&record(json!({"anchors": "none"}), json!(20))), "sgcn-et-noanchors-univ-s0-p20");
+        assert_eq!(name(&record(json!({}), Value::Null)), "sgcn-et-univ-s0");
+        let et_input = json!({"backbone": "sgcn", "space": "euclidean", "dataset": "eth", "seed": 1,
+            "patience": null, "config": {"input": "et"}});
+        assert_eq!(name(&et_input), "sgcn-euclidean-etinput-eth-s1");
+        assert!(Cell::of_record(&json!({"epochs": 3})).is_none());
+    }
+
+    #[test]
     fn cell_names_round_trip_and_bad_parts_are_named() {
         let cell = Cell {
             backbone: "stgcnn".into(),
@@ -436,7 +511,7 @@ mod tests {
             dataset: "zara2".into(),
             seed: 3,
             patience: None,
-            anchors: Anchoring::Kmeans,
+            variant: Variant::Model,
         };
         assert_eq!(Cell::parse(&cell.name()).expect("parses"), cell);
         let stopped = Cell { patience: Some(20), space: Space::Et, ..cell };

@@ -7,9 +7,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use et_train::{Anchoring, Space, TrainConfig};
+use et_train::{Space, TrainConfig};
 
-use crate::cells::{Cell, space_name};
+use crate::cells::{Cell, Variant, space_name};
 use crate::files::write_file_atomic;
 use crate::paper::{PIXEL_DATASETS, SCENES};
 use crate::table2::TABLE2_BACKBONES;
@@ -46,7 +46,7 @@ pub fn generate() -> Result<BTreeMap<String, TrainConfig>> {
                     dataset: scene.into(),
                     seed: 0,
                     patience: None,
-                    anchors: Anchoring::Kmeans,
+                    variant: Variant::Model,
                 };
                 let config = match (cell.config(None), space) {
                     (Ok(config), _) => config,

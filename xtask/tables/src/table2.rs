@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use et_train::{Anchoring, Space};
+use et_train::Space;
 use serde_json::{Value, json};
 
-use crate::cells::{Cell, RunArgs, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
+use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
 use crate::files::write_file_atomic;
 use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
 use crate::provenance::provenance;
@@ -54,7 +54,7 @@ pub fn run(args: &Args) -> Result<()> {
                         dataset: dataset.clone(),
                         seed,
                         patience: args.run.patience,
-                        anchors: Anchoring::Kmeans,
+                        variant: Variant::Model,
                     });
                 }
             }
@@ -65,7 +65,7 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// Every finished cell of the given backbones on the given datasets, any seed, in name order; the
-/// method's cells only (Table 4's ablation cells without anchors are not a backbone's result).
+/// models' own cells only (Table 4's ablation variants are not a backbone's result).
 pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
     let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
@@ -75,7 +75,7 @@ pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -
         let Ok(cell) = Cell::parse(&name) else { continue };
         let wanted = backbones.contains(&cell.backbone.as_str())
             && datasets.contains(&cell.dataset.as_str())
-            && cell.anchors == Anchoring::Kmeans;
+            && cell.variant == Variant::Model;
         if let Some(value) = wanted.then(|| cell.finished(cells_dir)).transpose()?.flatten() {
             finished.push(value);
         }
@@ -144,11 +144,8 @@ pub fn cells_table(finished: &[Value]) -> String {
         let wall = c["wall_s"].as_f64().unwrap_or(0.0) / 3600.0;
         hours += wall;
         md += &format!(
-            "| {}-{}-{}-s{} | {} | {} | {:.2} | {:.2} | {} |\n",
-            c["backbone"].as_str().unwrap_or(""),
-            c["space"].as_str().unwrap_or(""),
-            c["dataset"].as_str().unwrap_or(""),
-            c["seed"],
+            "| {} | {} | {} | {:.2} | {:.2} | {} |\n",
+            Cell::of_record(c).map_or("?".into(), |cell| cell.name()),
             c["epochs"],
             c["best_epoch"],
             c["train_seconds_per_epoch"].as_f64().unwrap_or(0.0),

@@ -5,9 +5,9 @@
 use std::path::Path;
 
 use anyhow::Result;
-use et_train::{Anchoring, Space};
+use et_train::Space;
 
-use crate::cells::{Cell, RunArgs, check_backbones};
+use crate::cells::{Cell, RunArgs, Variant, check_backbones};
 use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
 use crate::table2::{Finished, finish_report, finished_cells};
 
@@ -34,16 +34,17 @@ pub fn run(args: &Args) -> Result<()> {
                     dataset: dataset.into(),
                     seed,
                     patience: args.run.patience,
-                    anchors: Anchoring::Kmeans,
+                    variant: Variant::Model,
                 });
             }
         }
     }
     let Some(write) = args.run.execute(&cells)? else { return Ok(()) };
-    report(&args.run.cells_dir(), &args.run.out_dir, write)
+    report(&args.run.cells_dir(), &args.run.out_dir, write, args.run.patience)
 }
 
-fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
+/// The table from the finished cells; the missing ones are named as `patience` would train them.
+fn report(cells_dir: &Path, out_dir: &Path, write: bool, patience: Option<usize>) -> Result<()> {
     let backbones: Vec<&str> = TABLE3_ET.iter().map(|(b, _)| *b).collect();
     let finished = finished_cells(cells_dir, &backbones, &SCENES)?;
     let finished: Vec<_> = finished.into_iter().filter(|c| c["space"] == "et").collect();
@@ -74,7 +75,15 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
                 _ => format!(" — / {ade:.2}/{fde:.2} |"),
             };
             if *scene != "avg" && ours("ade").is_none() {
-                missing.push(format!("{backbone}-et-{scene}-s0"));
+                let cell = Cell {
+                    backbone: backbone.to_string(),
+                    space: Space::Et,
+                    dataset: scene.to_string(),
+                    seed: 0,
+                    patience,
+                    variant: Variant::Model,
+                };
+                missing.push(cell.name());
             }
         }
         md += "\n";

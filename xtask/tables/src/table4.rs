@@ -1,7 +1,8 @@
 //! Table 4: the SGCN ablation — the baseline, each step into ET space, and the anchors alone.
 //! Variants are defined in docs/ablations.md. Rows come from:
 //! - Baseline: the Euclidean SGCN cells (`sgcn-euclidean-<scene>-s<seed>`);
-//! - + Observed trajectory (ET input, Euclidean output): not built yet, listed as such;
+//! - + Observed trajectory (ET input, Euclidean output): the `sgcn-euclidean-etinput-<scene>-…`
+//!   cells, the original SGCN's Gaussian output on the ET input;
 //! - + Predicted trajectory (ET output, no anchors): the `sgcn-et-noanchors-<scene>-…` cells,
 //!   ET-SGCN with every anchor zero;
 //! - + Trajectory anchor: the ET-SGCN cells (Table 2's);
@@ -16,10 +17,10 @@ use anyhow::{Context, Result};
 use et_anchors::{AnchorParams, AnchorSpace, KMeansAlgorithm};
 use et_data::Split;
 use et_model::EtState;
-use et_train::{Anchoring, Space, TrainConfig, load_split};
+use et_train::{Space, TrainConfig, load_split};
 use serde_json::{Value, json};
 
-use crate::cells::{Cell, parse_kmeans};
+use crate::cells::{Cell, Variant, parse_kmeans};
 use crate::paper::{SCENES, TABLE4, tolerance};
 use crate::provenance::provenance;
 use crate::table5::{AblationArgs, finish, report_tail};
@@ -87,14 +88,16 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let (mut finished, mut missing) = ablation.cells()?;
     let cells_dir = ablation.out_dir.join("cells");
     for dataset in &ablation.datasets {
-        let cell = Cell { anchors: Anchoring::None, ..ablation.cell(Space::Et, dataset) };
-        match cell.finished(&cells_dir)? {
-            Some(record) => finished.push((cell, record)),
-            None => missing.push(cell.name()),
+        for (space, variant) in [(Space::Euclidean, Variant::EtInput), (Space::Et, Variant::NoAnchors)] {
+            let cell = Cell { variant, ..ablation.cell(space, dataset) };
+            match cell.finished(&cells_dir)? {
+                Some(record) => finished.push((cell, record)),
+                None => missing.push(cell.name()),
+            }
         }
     }
-    let metric = |space: Space, anchors: Anchoring, dataset: &str| -> Option<[f64; 2]> {
-        let name = Cell { anchors, ..ablation.cell(space, dataset) }.name();
+    let metric = |space: Space, variant: Variant, dataset: &str| -> Option<[f64; 2]> {
+        let name = Cell { variant, ..ablation.cell(space, dataset) }.name();
         let (_, record) = finished.iter().find(|(c, _)| c.name() == name)?;
         Some([record["ade"].as_f64()?, record["fde"].as_f64()?])
     };
@@ -111,10 +114,10 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             json!({"euclidean_anchor": anchor[0], "et_anchor": anchor[1], "pedestrians": pedestrians}),
         );
         let row_values = [
-            metric(Space::Euclidean, Anchoring::Kmeans, dataset),
-            None,
-            metric(Space::Et, Anchoring::None, dataset),
-            metric(Space::Et, Anchoring::Kmeans, dataset),
+            metric(Space::Euclidean, Variant::Model, dataset),
+            metric(Space::Euclidean, Variant::EtInput, dataset),
+            metric(Space::Et, Variant::NoAnchors, dataset),
+            metric(Space::Et, Variant::Model, dataset),
             Some(anchor[0]),
             Some(anchor[1]),
         ];
@@ -154,7 +157,8 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             line += &match value {
                 Some([a, f]) => {
                     any = true;
-                    let band = tolerance(if row.label == "Baseline" { "euclidean" } else { "et" }, scene);
+                    let sampled = ["Baseline", "+ Observed trajectory"].contains(&row.label);
+                    let band = tolerance(if sampled { "euclidean" } else { "et" }, scene);
                     let mark = if (a - pa).abs() <= band && (f - pf).abs() <= band { "✓" } else { "✗" };
                     format!(" {:+.3}/{:+.3} {mark} |", a - pa, f - pf)
                 }
@@ -166,9 +170,11 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             delta += &(line + "\n");
         }
     }
-    md += "\n+ Observed trajectory (ET input, Euclidean output) is not built yet; + Predicted trajectory is \
-           ET-SGCN with every anchor zero (`sgcn-et-noanchors-<scene>-…` cells; docs/ablations.md). Band: \
-           ±0.05 m for the Euclidean baseline, ±0.02 m otherwise.\n\n";
+    md += "\n+ Observed trajectory is the original SGCN's Gaussian output on the ET input, its displacements \
+           in each pedestrian's normalised frame (`sgcn-euclidean-etinput-<scene>-…` cells); + Predicted \
+           trajectory is ET-SGCN with every anchor zero (`sgcn-et-noanchors-<scene>-…` cells); docs/ablations.md. \
+           Band: ±0.05 m for the two rows with the original's sampled Gaussian output (Baseline, + Observed \
+           trajectory), ±0.02 m otherwise.\n\n";
     md += &delta;
     let records: Vec<Value> = finished.iter().map(|(_, r)| r.clone()).collect();
     md += &report_tail(ablation, &records, &missing);
@@ -221,6 +227,9 @@ mod tests {
             assert!(row(&md, label)[1].starts_with(&format!("{ade:.3}/{fde:.3} / ")), "{:?}", row(&md, label));
         }
         assert!(md.contains("Quick check: only the first 4 test scenes"), "{md}");
-        assert_eq!(value["missing"], serde_json::json!(["stgcnn-et-noanchors-zara1-s3"]));
+        assert_eq!(
+            value["missing"],
+            serde_json::json!(["stgcnn-euclidean-etinput-zara1-s3", "stgcnn-et-noanchors-zara1-s3"])
+        );
     }
 }

@@ -12,10 +12,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{Anchoring, Space, Trained, load_trained};
+use et_train::{Space, Trained, load_trained};
 use serde_json::{Value, json};
 
-use crate::cells::{Cell, check_backbones, check_datasets, mean_std, space_name};
+use crate::cells::{Cell, Variant, check_backbones, check_datasets, mean_std, space_name};
 use crate::files::write_file_atomic;
 use crate::paper::{self, AblationRow, SCENES, tolerance};
 use crate::provenance::provenance;
@@ -105,7 +105,7 @@ impl AblationArgs {
             dataset: dataset.into(),
             seed: self.seed,
             patience,
-            anchors: Anchoring::Kmeans,
+            variant: Variant::Model,
         }
     }
 
@@ -541,7 +541,7 @@ pub mod tests {
                     dataset: "zara1".into(),
                     seed: 3,
                     patience: None,
-                    anchors: Anchoring::Kmeans,
+                    variant: Variant::Model,
                 };
                 tiny_cell(&root.path().join("cells"), &cell);
             }

@@ -76,7 +76,7 @@ pub fn check_parameter_bound(model: &str, sizes: [et_registry::BackboneConfig; 2
             .validated()
             .expect("valid");
             let vars = tch::nn::VarStore::new(tch::Device::Cpu);
-            let _model = et_train::build_euclidean(&config, &vars).expect("builds");
+            let _model = et_train::build_euclidean(&config, &vars, None).expect("builds");
             let actual: i64 = vars.variables().values().map(tch::Tensor::numel).map(|n| n as i64).sum();
             if i == 0 && (obs_len, pred_len) == (8, 12) {
                 assert_eq!(actual, reference_count, "{model}: the spec's count");

@@ -1,0 +1,134 @@
+//! Table 4's "+ Observed trajectory" (`"input": "et"`, docs/ablations.md): the original SGCN's
+//! Gaussian output on the ET input. It trains deterministically and resumes exactly through the
+//! Euclidean trainer with the ET state fitted as an ET cell's, its scenes' targets are the future
+//! displacements in each pedestrian's normalised frame, its samples come back to world
+//! coordinates (an overfitted model beats constant velocity on its scenes), and the key is
+//! refused where it is not built.
+
+use et_anchors::AnchorParams;
+use et_data::Split;
+use et_model::EtState;
+use et_train::{
+    EuclideanScene, InputSpace, RunOptions, Space, TrainConfig, build_euclidean, et_state_json, load_split,
+    load_trained, train,
+};
+use serde_json::Value;
+use tch::{Device, Kind, Tensor};
+
+mod common;
+use common::{SCENES, finish_repeat_and_resume, history, options};
+
+fn et_input_sgcn(num_epochs: usize) -> TrainConfig {
+    TrainConfig {
+        num_epochs,
+        batch_size: 8,
+        seed: 3,
+        input: Some(InputSpace::Et),
+        ..TrainConfig::euclidean("zara1", "sgcn").expect("the Euclidean SGCN exists")
+    }
+}
+
+/// The ET state an ET cell fits on these train and val scenes.
+fn fitted_state(config: &TrainConfig, scenes: usize) -> EtState {
+    let train = load_split(config, Split::Train, Some(scenes)).expect("train loads");
+    let val = load_split(config, Split::Val, Some(scenes)).expect("val loads");
+    let (obs, fut) = et_data::stack_splits(&[&train, &val]);
+    let anchors = AnchorParams::new(config.num_samples).seed(config.seed);
+    EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &anchors).expect("fits")
+}
+
+#[test]
+fn the_et_input_sgcn_trains_deterministically_resumes_exactly_and_keeps_the_et_cells_state() {
+    let config = et_input_sgcn(2).validated().expect("valid");
+    let root = tempfile::tempdir().expect("tempdir");
+    let (a, b, c) = (root.path().join("a"), root.path().join("b"), root.path().join("c"));
+
+    let one = train(&config, &a, &options(Some(1))).expect("one epoch");
+    assert!(!one.finished && one.best_val.is_finite(), "{one:?}");
+    let first = history(&a);
+    assert!(first[0]["train_terms"]["nll"].as_f64().is_some_and(f64::is_finite), "{first:?}");
+    assert_eq!(first[0]["steps"].as_u64(), Some(3));
+    finish_repeat_and_resume(&config, [&a, &b, &c]);
+
+    let text = std::fs::read_to_string(a.join("best/state.json")).expect("state");
+    let record: Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(record["val_metric"], "nll");
+    assert_eq!(record["et_state"], et_state_json(&fitted_state(&config, SCENES)));
+
+    let trained = load_trained(&a.join("best"), Device::Cpu).expect("loads");
+    assert_eq!((trained.config.space, trained.config.input), (Space::Euclidean, Some(InputSpace::Et)));
+    let (m1, m2) = (trained.test(Some(5)).expect("tests").mean(), trained.test(Some(5)).expect("tests").mean());
+    assert_eq!(m1, m2);
+    assert!(m1.ade.is_finite() && m1.ade > 0.0, "{m1:?}");
+}
+
+#[test]
+fn its_targets_are_the_future_displacements_in_each_pedestrians_normalised_frame() {
+    let config = et_input_sgcn(1).validated().expect("valid");
+    let state = fitted_state(&config, 6);
+    let vars = tch::nn::VarStore::new(Device::Cpu);
+    let model = build_euclidean(&config, &vars, Some(state.clone())).expect("builds");
+    let data = load_split(&config, Split::Train, Some(6)).expect("loads");
+    for scene in &data.scenes {
+        let converted = EuclideanScene::new(scene, model.as_ref(), Device::Cpu).expect("converts");
+        let observed = state.observe(scene.obs.view()).expect("observes");
+        let expected = et_descriptor::normalize(scene.fut.view(), &observed.params).expect("normalises");
+        // Accumulated from each frame's origin, the displacements are the normalised future.
+        let rel = converted.rel_fut().expect("future").to_kind(Kind::Double);
+        let accumulated = rel.cumsum(0, Kind::Double).permute([1, 0, 2]);
+        let (n, t) = (scene.num_peds() as i64, config.pred_len as i64);
+        let expected = Tensor::from_slice(expected.as_slice().expect("contiguous")).view([n, t, 2]);
+        let error = (accumulated - &expected).abs().max().double_value(&[]);
+        assert!(error < 1e-4, "largest deviation {error}");
+        assert_eq!(converted.graph().expect("the ET input").size(), [config.k as i64 + 2, n]);
+    }
+}
+
+#[test]
+fn an_overfitted_et_input_sgcn_predicts_in_world_coordinates_better_than_constant_velocity() {
+    // Groups of 2 scenes count their first (§0.4): each of the 4 scenes is fitted in turn.
+    let config = TrainConfig { lr_milestones: Some(vec![]), batch_size: 2, ..et_input_sgcn(150) };
+    let root = tempfile::tempdir().expect("tempdir");
+    let four_scenes = RunOptions { scene_limit: Some(4), ..RunOptions::default() };
+    train(&config, root.path(), &four_scenes).expect("trains");
+    let nll: Vec<f64> = history(root.path()).iter().map(|e| e["train_loss"].as_f64().expect("loss")).collect();
+    assert!(nll[nll.len() - 1] < nll[0] - 1.0, "the NLL falls: {} → {}", nll[0], nll[nll.len() - 1]);
+
+    let trained = load_trained(&root.path().join("latest"), Device::Cpu).expect("loads");
+    let scenes = load_split(&config, Split::Train, Some(4)).expect("loads");
+    let predictions = trained.predictions_on(&scenes, 0, None).expect("predicts");
+    let (mut model_ade, mut cv_ade, mut peds) = (0.0, 0.0, 0.0);
+    for (prediction, scene) in predictions.iter().zip(&scenes.scenes) {
+        let metrics = prediction.metrics().expect("metrics");
+        model_ade += metrics.ade.iter().sum::<f64>();
+        // Constant velocity: the last observed step repeated.
+        let (obs, fut) = (&scene.obs, &scene.fut);
+        let t_obs = obs.shape()[1];
+        for p in 0..scene.num_peds() {
+            let v = [obs[[p, t_obs - 1, 0]] - obs[[p, t_obs - 2, 0]], obs[[p, t_obs - 1, 1]] - obs[[p, t_obs - 2, 1]]];
+            let mut error = 0.0;
+            for t in 0..fut.shape()[1] {
+                let steps = (t + 1) as f64;
+                let guess = [obs[[p, t_obs - 1, 0]] + steps * v[0], obs[[p, t_obs - 1, 1]] + steps * v[1]];
+                error += ((guess[0] - fut[[p, t, 0]]).powi(2) + (guess[1] - fut[[p, t, 1]]).powi(2)).sqrt();
+            }
+            cv_ade += error / fut.shape()[1] as f64;
+            peds += 1.0;
+        }
+    }
+    let (model_ade, cv_ade) = (model_ade / peds, cv_ade / peds);
+    eprintln!("best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
+    assert!(model_ade < 0.6 * cv_ade, "best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
+}
+
+#[test]
+fn the_et_input_is_refused_where_it_is_not_built() {
+    let stgcnn = TrainConfig { input: Some(InputSpace::Et), ..TrainConfig::euclidean("zara1", "stgcnn").expect("recipe") };
+    let message = stgcnn.validated().expect_err("no ET-input STGCNN").to_string();
+    assert!(message.contains("Euclidean sgcn only") && message.contains("stgcnn"), "{message}");
+    let et_space = TrainConfig { input: Some(InputSpace::Et), baseline: "sgcn".into(), ..TrainConfig::default() };
+    let message = et_space.validated().expect_err("ET space has its own input").to_string();
+    assert!(message.contains("in ET space"), "{message}");
+    let json = r#"{"dataset": "zara1", "baseline": "sgcn", "space": "euclidean", "input": "coefficients"}"#;
+    assert!(TrainConfig::from_json(json, "test.json").is_err());
+}
