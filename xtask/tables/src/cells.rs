@@ -7,7 +7,10 @@ use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{Anchoring, InputSpace, ProtocolMetrics, RunOptions, Space, TrainConfig, load_trained, train};
+use et_train::{
+    AgentformerRun, AgentformerStage, Anchoring, EUCLIDEAN_RECIPES, InputSpace, ProtocolMetrics, RunOptions, Space,
+    TrainConfig, load_trained, train,
+};
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
@@ -61,10 +64,10 @@ impl RunArgs {
     /// commands (`--list-cells`: returns `None`, nothing to report) or trains the missing cells
     /// (unless `--report-only`) and returns whether the report is to be written.
     pub fn execute(&self, cells: &[Cell]) -> Result<Option<bool>> {
-        for cell in cells {
-            cell.config(self.epochs)?;
-        }
         let cells_dir = self.cells_dir();
+        for cell in cells {
+            cell.stages(&cells_dir.join(cell.name()), self.epochs)?;
+        }
         if self.list_cells {
             list_missing(cells, &cells_dir, self.epochs, &self.device)?;
             return Ok(None);
@@ -119,6 +122,54 @@ impl Variant {
             Variant::EtInput => Some(("etinput", Space::Euclidean)),
         }
     }
+}
+
+/// One training run of a cell ([`Cell::stages`]).
+#[derive(Clone, Debug)]
+pub struct Stage {
+    /// Its folder under the cell's.
+    pub dir: &'static str,
+    /// Its config.
+    pub config: TrainConfig,
+}
+
+/// What the Euclidean AgentFormer's cells train with: euclidean-baselines.md §7's reductions in
+/// its order of preference, each recorded in the runs' configs (so Table 2 labels these cells
+/// "AgentFormer (reduced)"). A faithful run is about 75 h per stage-1 split on this machine
+/// (≈ 3,000 frame-scenes per epoch at ≈ 0.9 s each, 100 epochs).
+pub struct AgentformerReductions {
+    /// Items 1–4 and 6: KV-cached decoding (exact), every 4th training frame, sample loss over 5
+    /// prior samples, at most 32 agents per training scene, both stages selected on validation.
+    pub run: AgentformerRun,
+    /// Item 5: stage 1's epochs (the original 100); its step schedule shrinks in proportion.
+    pub vae_epochs: usize,
+    /// Item 5: DLow's epochs (the original 50), likewise.
+    pub dlow_epochs: usize,
+}
+
+/// The reductions of every Euclidean AgentFormer cell.
+pub static AGENTFORMER_REDUCTIONS: std::sync::LazyLock<AgentformerReductions> =
+    std::sync::LazyLock::new(|| AgentformerReductions {
+        run: AgentformerRun {
+            train_frame_stride: 4,
+            sample_k: 5,
+            max_train_agents: Some(32),
+            select_on_val: true,
+            ..AgentformerRun::default()
+        },
+        vae_epochs: 25,
+        dlow_epochs: 10,
+    });
+
+/// `num_epochs` set to `epochs`, the recipe's schedule shrunk in proportion (§7 item 5): its step
+/// every `lr_schd_step` epochs and AgentFormer's constant span before the linear decay, each
+/// rounded, at least 1.
+fn shorten_schedule(config: &mut TrainConfig, epochs: usize) {
+    let ratio = epochs as f64 / config.num_epochs as f64;
+    let scaled = |span: usize| ((span as f64 * ratio).round() as usize).max(1);
+    config.lr_schd_step = scaled(config.lr_schd_step);
+    config.lr_constant_epochs = config.lr_constant_epochs.map(scaled);
+    config.num_epochs = epochs;
 }
 
 /// `et` or `euclidean`.
@@ -226,17 +277,61 @@ impl Cell {
         })
     }
 
-    /// The training recipe of this cell: the reference's for the backbone in ET space, the
-    /// original's in Euclidean space; `epochs` overrides the epoch count.
+    /// The training recipe of a cell trained in one run: the reference's for the backbone in ET
+    /// space, the original's in Euclidean space; `epochs` overrides the epoch count. The Euclidean
+    /// AgentFormer trains in two ([`stages`](Self::stages)), so its cells are an error here.
     pub fn config(&self, epochs: Option<usize>) -> Result<TrainConfig> {
-        if (self.space, self.backbone.as_str()) == (Space::Euclidean, "agentformer") {
+        if self.is_agentformer_euclidean() {
             bail!(
-                "cell {}: the original AgentFormer trains in two runs (the VAE, then DLow on the frozen \
-                 VAE, `\"agentformer\": {{\"stage\": …}}` in the config) that cells do not chain yet; \
-                 train it with `eigentraj train --config`",
+                "cell {}: the original AgentFormer trains in two runs (the VAE, then DLow on the frozen VAE); \
+                 see Cell::stages",
                 self.name()
             );
         }
+        self.single_config(epochs)
+    }
+
+    /// The runs of this cell in order, each in its folder under `cell_dir`: one, `run`, for every
+    /// cell but the Euclidean AgentFormer's, whose VAE trains in `vae` and whose DLow, on the
+    /// VAE's `vae/best`, in `run` (both with [`AGENTFORMER_REDUCTIONS`]). The last run is the one
+    /// tested; `epochs` overrides every run's epoch count.
+    pub fn stages(&self, cell_dir: &Path, epochs: Option<usize>) -> Result<Vec<Stage>> {
+        if !self.is_agentformer_euclidean() {
+            return Ok(vec![Stage { dir: "run", config: self.single_config(epochs)? }]);
+        }
+        let recipe = |stage: AgentformerStage| -> Result<TrainConfig> {
+            let recipe = EUCLIDEAN_RECIPES
+                .iter()
+                .find(|r| r.name == "agentformer" && r.stage == Some(stage.name()))
+                .context("the AgentFormer recipes")?;
+            let mut config = recipe.config(&self.dataset);
+            config.seed = self.seed;
+            config.patience = self.patience;
+            let vae_checkpoint = match stage {
+                AgentformerStage::Vae => None,
+                AgentformerStage::Dlow => Some(cell_dir.join("vae/best").display().to_string()),
+            };
+            config.agentformer = Some(AgentformerRun { stage, vae_checkpoint, ..AGENTFORMER_REDUCTIONS.run.clone() });
+            let reduced = match stage {
+                AgentformerStage::Vae => AGENTFORMER_REDUCTIONS.vae_epochs,
+                AgentformerStage::Dlow => AGENTFORMER_REDUCTIONS.dlow_epochs,
+            };
+            shorten_schedule(&mut config, epochs.unwrap_or(reduced));
+            config.validated().with_context(|| format!("cell {} ({} stage)", self.name(), stage.name()))
+        };
+        Ok(vec![
+            Stage { dir: "vae", config: recipe(AgentformerStage::Vae)? },
+            Stage { dir: "run", config: recipe(AgentformerStage::Dlow)? },
+        ])
+    }
+
+    /// The original AgentFormer's cells, the only ones trained in two runs.
+    fn is_agentformer_euclidean(&self) -> bool {
+        (self.space, self.backbone.as_str()) == (Space::Euclidean, "agentformer")
+    }
+
+    /// [`config`](Self::config) of a one-run cell.
+    fn single_config(&self, epochs: Option<usize>) -> Result<TrainConfig> {
         let mut config = match self.space {
             Space::Et => TrainConfig { dataset: self.dataset.clone(), ..TrainConfig::default() },
             Space::Euclidean => TrainConfig::euclidean(&self.dataset, &self.backbone)
@@ -265,7 +360,8 @@ impl Cell {
     /// Whether the cell finished with the epochs its recipe (and `epochs`) asks for, or stopped
     /// early under its patience.
     pub fn is_done(&self, cells_dir: &Path, epochs: Option<usize>) -> Result<bool> {
-        let wanted = self.config(epochs)?.num_epochs as u64;
+        let stages = self.stages(&cells_dir.join(self.name()), epochs)?;
+        let wanted = stages.last().context("a cell has a run")?.config.num_epochs as u64;
         Ok(self.finished(cells_dir)?.is_some_and(|done| {
             done["epochs"].as_u64() == Some(wanted) || (self.patience.is_some() && done["stopped_early"] == true)
         }))
@@ -355,12 +451,11 @@ fn run_cell_process(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device
 pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<()> {
     let device = et_train::device(device)?;
     let dir = cells_dir.join(cell.name());
-    let config = cell.config(epochs)?;
+    let stages = cell.stages(&dir, epochs)?;
     if cell.is_done(cells_dir, epochs)? {
         eprintln!("{}: finished earlier, skipped", cell.name());
         return Ok(());
     }
-    eprintln!("{}: training ({} epochs, resumes if interrupted)", cell.name(), config.num_epochs);
     let options = RunOptions {
         device,
         progress: true,
@@ -368,8 +463,18 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         state_cache: Some(STATE_CACHE.into()),
         ..RunOptions::default()
     };
-    let summary = train(&config, &dir.join("run"), &options)?;
-    let trained = load_trained(&dir.join("run/best"), device)?;
+    let mut runs = Vec::new();
+    for stage in &stages {
+        let stage_name = stage.config.stage().map_or(String::new(), |s| format!(" {s} stage in {}/", stage.dir));
+        eprintln!("{}:{stage_name} training ({} epochs, resumes if interrupted)", cell.name(), stage.config.num_epochs);
+        let summary = train(&stage.config, &dir.join(stage.dir), &options)?;
+        let record: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join(stage.dir).join("latest/state.json"))?)?;
+        runs.push((stage, summary, record));
+    }
+    let (last, summary, record) = runs.last().context("a cell has a run")?;
+    let (config, tested) = (&last.config, dir.join(last.dir).join("best"));
+    let trained = load_trained(&tested, device)?;
     let (mut all, mut protocol) = (PedMetrics::default(), None::<ProtocolMetrics>);
     for scene in trained.test_predictions(None, trained.config.seed)? {
         all.extend(scene.metrics()?);
@@ -380,10 +485,14 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         }
     }
     let metrics = all.mean();
-    let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/latest/state.json"))?)?;
     let history = record["history"].as_array().cloned().unwrap_or_default();
     let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
-    let wall_s = seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0);
+    let run_wall_s = |record: &Value| {
+        let history = record["history"].as_array().cloned().unwrap_or_default();
+        let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
+        seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0)
+    };
+    let wall_s: f64 = runs.iter().map(|(_, _, record)| run_wall_s(record)).sum();
     let mut value = json!({
         "backbone": cell.backbone, "space": space_name(cell.space),
         "dataset": cell.dataset, "seed": cell.seed, "epochs": summary.epochs,
@@ -394,10 +503,22 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
         "wall_s": wall_s,
         "invocations": record["invocations"],
-        "config": serde_json::to_value(&config)?,
+        "config": serde_json::to_value(config)?,
         "provenance": provenance(wall_s, json!({})),
     });
     value["commit"] = value["provenance"]["commit"].clone();
+    if runs.len() > 1 {
+        // Every run but the tested one, e.g. the AgentFormer VAE under its DLow.
+        let earlier: Vec<Value> = runs[..runs.len() - 1]
+            .iter()
+            .map(|(stage, summary, record)| {
+                json!({"dir": stage.dir, "stage": stage.config.stage(), "epochs": summary.epochs,
+                    "best_epoch": summary.best_epoch, "best_val": summary.best_val, "wall_s": run_wall_s(record),
+                    "config": serde_json::to_value(&stage.config).unwrap_or(Value::Null)})
+            })
+            .collect();
+        value["earlier_runs"] = Value::Array(earlier);
+    }
     if let Some(p) = &protocol {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         value["protocol"] = json!({"name": p.protocol, "ade": mean(&p.ade), "fde": mean(&p.fde)});
@@ -487,6 +608,32 @@ mod tests {
         // Unfinished (fewer epochs, no early stop) is still listed.
         std::fs::write(cells_dir.join("lbebm-et-hotel-s0-p20/cell.json"), r#"{"epochs": 3}"#).expect("writes");
         assert_eq!(missing_commands(&cells, &cells_dir, None, "cpu").expect("lists").len(), 2);
+    }
+
+    #[test]
+    fn the_euclidean_agentformer_cell_chains_its_reduced_vae_and_dlow() {
+        let cell = Cell::parse("agentformer-euclidean-zara1-s2").expect("parses");
+        assert!(format!("{:#}", cell.config(None).unwrap_err()).contains("two runs"));
+        let cell_dir = Path::new("cells/agentformer-euclidean-zara1-s2");
+        let stages = cell.stages(cell_dir, None).expect("stages");
+        let dirs: Vec<&str> = stages.iter().map(|s| s.dir).collect();
+        assert_eq!(dirs, ["vae", "run"]);
+        let [vae, dlow] = [&stages[0].config, &stages[1].config];
+        assert_eq!((vae.stage(), dlow.stage()), (Some("vae"), Some("dlow")));
+        // §7 item 5: 100 → 25 epochs with StepLR every 10 → 3 (2.5 rounded); 50 → 10 with 5 → 1,
+        // and zara1's DLow keeps its rate constant for 10 → 2 epochs before the linear decay.
+        assert_eq!((vae.num_epochs, vae.lr_schd_step, vae.lr), (25, 3, 1e-4));
+        assert_eq!((dlow.num_epochs, dlow.lr_schd_step, dlow.lr_constant_epochs), (10, 1, Some(2)));
+        assert_eq!((vae.seed, dlow.seed), (2, 2));
+        let run = dlow.agentformer_run();
+        assert_eq!(run.vae_checkpoint.as_deref(), Some("cells/agentformer-euclidean-zara1-s2/vae/best"));
+        assert_eq!((run.train_frame_stride, run.sample_k, run.max_train_agents, run.select_on_val), (4, 5, Some(32), true));
+        assert_eq!(vae.agentformer_run().vae_checkpoint, None);
+        assert!(!et_train::agentformer_reductions(vae).is_empty());
+        let quick = cell.stages(cell_dir, Some(1)).expect("stages");
+        assert!(quick.iter().all(|s| s.config.num_epochs == 1 && s.config.lr_schd_step >= 1));
+        let plain = Cell::parse("sgcn-euclidean-zara1-s0").expect("parses").stages(cell_dir, None).expect("stages");
+        assert_eq!((plain.len(), plain[0].dir, plain[0].config.num_epochs), (1, "run", 300));
     }
 
     #[test]
