@@ -225,11 +225,20 @@ pub fn default_data_root() -> PathBuf {
     from_cwd.or_else(|| is_data(&built_in).then_some(built_in)).unwrap_or_else(|| PathBuf::from("data"))
 }
 
-/// Observations and futures of several splits, stacked in order.
+/// Observations and futures of several splits, stacked in order; splits without scenes add
+/// nothing, and none at all give no trajectories (`(0, 0, 2)` each), which every fit downstream
+/// refuses by name.
+///
+/// # Panics
+/// If the splits were cut with different window lengths (load them with one config).
 ///
 /// # Shapes
 /// → `(N_total, obs_len, 2)`, `(N_total, pred_len, 2)`.
 pub fn stack_splits(splits: &[&SplitData]) -> (Array3<f64>, Array3<f64>) {
+    let splits: Vec<&&SplitData> = splits.iter().filter(|s| !s.scenes.is_empty()).collect();
+    if splits.is_empty() {
+        return (Array3::zeros((0, 0, 2)), Array3::zeros((0, 0, 2)));
+    }
     let (obs, fut): (Vec<_>, Vec<_>) = splits.iter().map(|s| s.stacked()).unzip();
     let cat = |parts: &[Array3<f64>]| {
         let views: Vec<ArrayView3<f64>> = parts.iter().map(Array3::view).collect();
@@ -262,6 +271,9 @@ impl SplitData {
     /// # Shapes
     /// → `(N_total, obs_len, 2)`, `(N_total, pred_len, 2)`.
     pub fn stacked(&self) -> (Array3<f64>, Array3<f64>) {
+        if self.scenes.is_empty() {
+            return (Array3::zeros((0, 0, 2)), Array3::zeros((0, 0, 2)));
+        }
         let cat = |f: fn(&Scene) -> ArrayView3<'_, f64>| {
             let views: Vec<ArrayView3<f64>> = self.scenes.iter().map(f).collect();
             concatenate(Axis(0), &views).expect("scenes share their window lengths")

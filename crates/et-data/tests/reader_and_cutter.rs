@@ -164,3 +164,17 @@ fn an_absurd_gcs_frame_id_is_an_error_naming_the_line_not_an_endless_interpolati
     let message = error.to_string();
     assert!(message.contains("annotations.tsv:4") && message.contains("frame id"), "{message}");
 }
+
+#[test]
+fn stacking_no_scenes_gives_no_trajectories_instead_of_a_panic() {
+    let (obs, fut) = et_data::stack_splits(&[]);
+    assert_eq!((obs.shape()[0], fut.shape()[0]), (0, 0));
+    let config = SequenceConfig::default();
+    let mut split = Dataset::Zara1.load(&et_data::default_data_root(), Split::Val, &config).expect("loads");
+    let full = split.num_peds();
+    let empty = et_data::SplitData { scenes: Vec::new(), ..split.clone() };
+    let (obs, fut) = et_data::stack_splits(&[&empty, &split, &empty]);
+    assert_eq!((obs.dim(), fut.dim()), ((full, 8, 2), (full, 12, 2)));
+    split.scenes.clear();
+    assert_eq!(split.stacked().0.shape()[0], 0);
+}
