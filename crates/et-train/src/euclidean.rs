@@ -442,8 +442,11 @@ pub struct EuclideanRecipe {
     build: fn(&nn::Path, &TrainConfig) -> Result<Box<dyn EuclideanModel>>,
     /// The same model's output on the ET input of a fitted state (`"input": "et"`), where it is
     /// built (SGCN, Table 4's "+ Observed trajectory").
-    build_et_input: Option<fn(&nn::Path, &TrainConfig, EtState) -> Result<Box<dyn EuclideanModel>>>,
+    build_et_input: Option<EtInputBuilder>,
 }
+
+/// Builds a model that observes through a fitted ET state ([`EuclideanRecipe::build`]).
+type EtInputBuilder = fn(&nn::Path, &TrainConfig, EtState) -> Result<Box<dyn EuclideanModel>>;
 
 impl fmt::Debug for EuclideanRecipe {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

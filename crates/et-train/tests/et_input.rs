@@ -15,6 +15,7 @@ use et_train::{
 use serde_json::Value;
 use tch::{Device, Kind, Tensor};
 
+#[allow(dead_code)] // `workspace` and `check_parameter_bound` are for the other models' tests.
 mod common;
 use common::{SCENES, finish_repeat_and_resume, history, options};
 

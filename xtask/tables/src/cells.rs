@@ -167,8 +167,8 @@ pub static AGENTFORMER_REDUCTIONS: std::sync::LazyLock<AgentformerReductions> =
 fn shorten_schedule(config: &mut TrainConfig, epochs: usize) {
     let ratio = epochs as f64 / config.num_epochs as f64;
     let scaled = |span: usize| ((span as f64 * ratio).round() as usize).max(1);
-    config.lr_schd_step = scaled(config.lr_schd_step);
     config.lr_constant_epochs = config.lr_constant_epochs.map(scaled);
+    config.lr_schd_step = scaled(config.lr_schd_step);
     config.num_epochs = epochs;
 }
 
@@ -571,7 +571,8 @@ mod tests {
         assert_eq!((config.input, config.num_epochs, config.anchors), (Some(InputSpace::Et), 300, None));
         assert!(Cell::parse("sgcn-euclidean-noanchors-zara1-s0").is_err());
         assert!(Cell::parse("sgcn-et-etinput-zara1-s0").is_err());
-        let error = format!("{:#}", Cell::parse("stgcnn-euclidean-etinput-zara1-s0").expect("parses").config(None).unwrap_err());
+        let stgcnn = Cell::parse("stgcnn-euclidean-etinput-zara1-s0").expect("parses");
+        let error = format!("{:#}", stgcnn.config(None).expect_err("no ET-input STGCNN"));
         assert!(error.contains("Euclidean sgcn only"), "{error}");
     }
 
@@ -613,7 +614,7 @@ mod tests {
     #[test]
     fn the_euclidean_agentformer_cell_chains_its_reduced_vae_and_dlow() {
         let cell = Cell::parse("agentformer-euclidean-zara1-s2").expect("parses");
-        assert!(format!("{:#}", cell.config(None).unwrap_err()).contains("two runs"));
+        assert!(format!("{:#}", cell.config(None).expect_err("two runs")).contains("two runs"));
         let cell_dir = Path::new("cells/agentformer-euclidean-zara1-s2");
         let stages = cell.stages(cell_dir, None).expect("stages");
         let dirs: Vec<&str> = stages.iter().map(|s| s.dir).collect();

@@ -1,9 +1,9 @@
 //! Table 4: the SGCN ablation — the baseline, each step into ET space, and the anchors alone.
 //! Variants are defined in docs/ablations.md. Rows come from:
 //! - Baseline: the Euclidean SGCN cells (`sgcn-euclidean-<scene>-s<seed>`);
-//! - + Observed trajectory (ET input, Euclidean output): the `sgcn-euclidean-etinput-<scene>-…`
-//!   cells, the original SGCN's Gaussian output on the ET input;
-//! - + Predicted trajectory (ET output, no anchors): the `sgcn-et-noanchors-<scene>-…` cells,
+//! - "+ Observed trajectory" (ET input, Euclidean output): the
+//!   `sgcn-euclidean-etinput-<scene>-…` cells, the original SGCN's Gaussian output on the ET input;
+//! - "+ Predicted trajectory" (ET output, no anchors): the `sgcn-et-noanchors-<scene>-…` cells,
 //!   ET-SGCN with every anchor zero;
 //! - + Trajectory anchor: the ET-SGCN cells (Table 2's);
 //! - Euclidean anchor and ET anchor: no training — the 20 anchors of each pedestrian's group,

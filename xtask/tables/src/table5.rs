@@ -110,7 +110,7 @@ impl AblationArgs {
     }
 
     /// The finished cells asked for (with their `cell.json`) and the names of the others.
-    pub fn cells(&self) -> Result<(Vec<(Cell, Value)>, Vec<String>)> {
+    pub fn cells(&self) -> Result<(FinishedCells, Vec<String>)> {
         let cells_dir = self.out_dir.join("cells");
         let (mut finished, mut missing) = (Vec::new(), Vec::new());
         for space in SPACES {
@@ -376,6 +376,9 @@ pub fn paper_reference(rows: &[AblationRow], what: &str) -> String {
     }
     md
 }
+
+/// Finished cells with their `cell.json` records.
+pub type FinishedCells = Vec<(Cell, Value)>;
 
 /// Options of `cargo xtask reproduce table5`.
 #[derive(clap::Args)]
