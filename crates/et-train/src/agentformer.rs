@@ -61,6 +61,10 @@ pub(crate) const VAL_METRIC: &str = "min_ade";
 pub(crate) const VAL_LABEL: &str = "val min-ADE (m, AgentFormer samples)";
 /// How a table names a run with any §7 reduction ([`agentformer_label`]).
 pub const REDUCED_LABEL: &str = "AgentFormer (reduced)";
+
+/// What the Euclidean AgentFormer's own test protocol is ([`EuclideanModel::own_test_protocol`]).
+const OWN_TEST_PROTOCOL: &str = "AgentFormer's own test samples (euclidean-baselines.md §4.1, past-only origin): \
+     best-of-20 ADE/FDE per agent and frame, the protocol of Table 2's AgentFormer† column";
 /// Where the VAE's weights sit in both stages' variable stores.
 const VAE_PREFIX: &str = "vae.";
 
@@ -382,6 +386,10 @@ fn vae_part(tensors: impl IntoIterator<Item = (String, Tensor)>) -> Vec<(String,
 impl EuclideanModel for EuclideanAgentformer {
     fn name(&self) -> &'static str {
         "agentformer"
+    }
+
+    fn own_test_protocol(&self) -> Option<&'static str> {
+        Some(OWN_TEST_PROTOCOL)
     }
 
     /// AgentFormer's §4.1 samples of the split, in its loader's order; training keeps every

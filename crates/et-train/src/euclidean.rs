@@ -197,6 +197,13 @@ pub trait EuclideanModel {
         Ok(None)
     }
 
+    /// The protocol of the model's own test items ([`own_scenes`](Self::own_scenes) of the test
+    /// split), in words, for a model whose authors report on them (AgentFormer: its §4.1
+    /// samples); `None` (the default) for a model tested on the project's windows alone.
+    fn own_test_protocol(&self) -> Option<&'static str> {
+        None
+    }
+
     /// Loads the pre-trained part the model keeps frozen into `vars` and stops its gradients
     /// (AgentFormer's stage 2: the stage-1 VAE), before the optimizer is built over the trainable
     /// rest; `resumed` is the run's resumable snapshot, whose frozen weights must be the same.

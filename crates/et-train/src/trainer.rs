@@ -896,6 +896,30 @@ impl Trained {
         self.predictions_on(&self.test_split(limit)?, seed, None)
     }
 
+    /// The model's own test protocol on its own test items, for a model that has them
+    /// ([`EuclideanModel::own_test_protocol`]: the Euclidean AgentFormer's §4.1 samples):
+    /// best-of-S ADE/FDE per agent of each item, sampling seeded once with `seed` as
+    /// [`Trained::test_with_sampling_seed`] does, `limit` keeping the first items; `None` for
+    /// every other model.
+    pub fn test_own_items(&self, limit: Option<usize>, seed: u64) -> Result<Option<ProtocolMetrics>> {
+        let TrainedModel::Euclidean(model) = &self.model else { return Ok(None) };
+        let Some(protocol) = model.own_test_protocol() else { return Ok(None) };
+        let device = self._vars.device();
+        let Some(items) = model.own_scenes(Split::Test, &self.config, limit, device)? else { return Ok(None) };
+        seeded(seed as i64, || {
+            let mut own = ProtocolMetrics { protocol, ..ProtocolMetrics::default() };
+            for item in &items {
+                let futures = tch::no_grad(|| model.forecast(item, self.config.num_samples as i64))?.futures;
+                let truth = item.fut().ok_or(Error::Model(et_model::Error::NoFutures))?;
+                let truth = to_array4(&truth.unsqueeze(0)).index_axis_move(ndarray::Axis(0), 0);
+                let metrics = PedMetrics::of_scene(to_array4(&futures).view(), truth.view(), COLLISION_DISTANCE)?;
+                own.ade.extend(metrics.ade);
+                own.fde.extend(metrics.fde);
+            }
+            Ok(Some(own))
+        })
+    }
+
     /// The test split of the model's dataset, `limit` keeping its first scenes (load it once to
     /// test it several times with [`Trained::predictions_on`]).
     pub fn test_split(&self, limit: Option<usize>) -> Result<SplitData> {

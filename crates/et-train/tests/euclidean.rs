@@ -47,6 +47,7 @@ fn euclidean_sgcn_trains_deterministically_resumes_exactly_and_predicts() {
     let (m1, m2) = (trained.test(Some(5)).expect("tests").mean(), trained.test(Some(5)).expect("tests").mean());
     assert_eq!(m1, m2);
     assert!(m1.ade.is_finite() && m1.fde.is_finite() && m1.ade > 0.0, "{m1:?}");
+    assert!(trained.test_own_items(Some(2), 0).expect("tests").is_none(), "SGCN has no test items of its own");
     let test = load_split(&trained.config, Split::Test, Some(3)).expect("test loads");
     for scene in &test.scenes {
         let futures = trained.predict(scene.obs.view()).expect("predicts");

@@ -233,6 +233,15 @@ fn both_stages_train_deterministically_resume_exactly_record_their_reductions_an
         // A future from the observation alone is the one predicted with the true future beside it.
         assert_eq!(trained.predict(scene.obs.view()).expect("predicts"), scene.pred, "deterministic DLow");
     }
+    // AgentFormer's own test protocol, on its own §4.1 test samples: every agent of the first 3
+    // samples, best-of-20, the same under the same seed.
+    let own = trained.test_own_items(Some(3), 0).expect("tests").expect("AgentFormer has own test items");
+    assert!(own.protocol.contains("AgentFormer's own test samples"), "{}", own.protocol);
+    let samples = load_samples(&workspace().join("data"), Dataset::Zara1, Split::Test).expect("test samples");
+    let agents: usize = samples.iter().take(3).map(|s| s.past.shape()[0]).sum();
+    assert_eq!((own.ade.len(), own.fde.len()), (agents, agents));
+    assert!(own.ade.iter().chain(&own.fde).all(|v| v.is_finite() && *v >= 0.0));
+    assert_eq!(own, trained.test_own_items(Some(3), 0).expect("tests").expect("again"));
     // The stage-1 checkpoint tests too (20 prior samples, seeded).
     let vae = load_trained(&dir("vae-a").join("best"), tch::Device::Cpu).expect("loads");
     assert_eq!(vae.test(Some(2)).expect("tests").mean(), vae.test(Some(2)).expect("tests").mean());

@@ -484,6 +484,11 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
             (Some(_), None) => bail!("{}: a scene without the model's test protocol", cell.name()),
         }
     }
+    // A model tested by its authors on items of its own (AgentFormer) reports that protocol
+    // beside the windows, as PECNet reports its own on them.
+    if protocol.is_none() {
+        protocol = trained.test_own_items(None, trained.config.seed)?;
+    }
     let metrics = all.mean();
     let history = record["history"].as_array().cloned().unwrap_or_default();
     let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();

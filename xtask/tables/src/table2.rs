@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use et_train::Space;
+use et_train::{Space, TrainConfig};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
@@ -105,10 +105,21 @@ impl<'a> Finished<'a> {
         self.groups.get(&key).is_some_and(|cs| cs.iter().any(|c| !c["patience"].is_null()))
     }
 
+    /// The label of the group's model where its runs were reduced (the Euclidean AgentFormer's
+    /// §7 reductions: "AgentFormer (reduced)"), from the finished cells' configs.
+    pub fn reduced_label(&self, backbone: &str, dataset: &str, space: &str) -> Option<&'static str> {
+        if (backbone, space) != ("agentformer", "euclidean") {
+            return None;
+        }
+        let key = (backbone.to_string(), dataset.to_string(), space.to_string());
+        let configs = self.groups.get(&key)?.iter().filter_map(|c| serde_json::from_value::<TrainConfig>(c["config"].clone()).ok());
+        configs.map(|config| et_train::agentformer_label(&config)).find(|label| *label == et_train::REDUCED_LABEL)
+    }
+
     fn values(&self, backbone: &str, dataset: &str, space: &str, metric: &str) -> Vec<f64> {
         let key = (backbone.to_string(), dataset.to_string(), space.to_string());
-        // A model with a test protocol of its own (the Euclidean PECNet†) is reported by it, as
-        // the paper does; its best-of-20 values stay in the cell's record.
+        // A model with a test protocol of its own (the Euclidean PECNet† and AgentFormer†) is
+        // reported by it, as the paper does; its values on the windows stay in the cell's record.
         let value = |c: &Value| c["protocol"].get(metric).or(c.get(metric)).and_then(Value::as_f64);
         self.groups.get(&key).map_or(Vec::new(), |cs| cs.iter().filter_map(|c| value(c)).collect())
     }
@@ -170,7 +181,9 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
          docs/early-stopping.md), not the reference's 256 epochs. The Euclidean PECNet† is reported \
          by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
          destination nearest the truth, FDE = min over 20 destinations), as the paper's column is; \
-         its best-of-20 ADE/FDE stay in its `cell.json`.\n",
+         its best-of-20 ADE/FDE stay in its `cell.json`. The Euclidean AgentFormer† likewise, by its \
+         own test samples (euclidean-baselines.md §4.1: best-of-20 per agent and frame); its \
+         Social-GAN-window metrics stay in its `cell.json`.\n",
     );
     let mut missing = Vec::new();
     for backbone in TABLE2_BACKBONES {
@@ -217,7 +230,8 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
 /// two in pixels, as the paper prints them).
 fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper: &[f64; 4], gain: f64) -> String {
     let mark = if data.early_stopped(backbone, ds, space) { " ‡" } else { "" };
-    let mut line = format!("| {}{mark} | {space} |", ds.to_uppercase());
+    let model = data.reduced_label(backbone, ds, space).map_or(String::new(), |label| format!(" ({label})"));
+    let mut line = format!("| {}{mark} | {space}{model} |", ds.to_uppercase());
     let decimals = |metric: usize| if metric < 2 && PIXEL_DATASETS.contains(&ds) { 2 } else { 3 };
     for (i, m) in ["ade", "fde", "tcc", "col"].iter().enumerate() {
         let d = decimals(i);
