@@ -67,7 +67,9 @@ impl EuclideanModel for EtInputSgcn {
     /// `scene.graph()`: `(k + 2, N)` → `(T_pred, N, 5)`.
     fn forward(&self, scene: &EuclideanScene, train: bool) -> Result<Tensor> {
         let x = scene.graph().ok_or_else(|| {
-            Error::Config("the ET-input SGCN needs scenes converted for it (EuclideanScene::new with this model)".into())
+            Error::Config(
+                "the ET-input SGCN needs scenes converted for it (EuclideanScene::new with this model)".into(),
+            )
         })?;
         self.net.forward_scene(x, train).map_err(|e| Error::Model(e.into()))
     }

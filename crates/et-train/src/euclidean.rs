@@ -686,9 +686,10 @@ impl EuclideanRecipe {
         match (et_input, self.build_et_input) {
             (None, _) => seeded(config.seed as i64, || (self.build)(&vars.root(), config)),
             (Some(state), Some(build)) => seeded(config.seed as i64, || build(&vars.root(), config, state)),
-            (Some(_), None) => {
-                Err(Error::Config(format!("the Euclidean {} is not built on the ET input (\"input\": \"et\")", self.name)))
-            }
+            (Some(_), None) => Err(Error::Config(format!(
+                "the Euclidean {} is not built on the ET input (\"input\": \"et\")",
+                self.name
+            ))),
         }
     }
 }
@@ -977,7 +978,9 @@ impl EuclideanLearner {
         let scenes = |split: Split, data: &SplitData| -> Result<Vec<EuclideanScene>> {
             Ok(match model.own_scenes(split, config, limit, device)? {
                 Some(own) => own,
-                None => data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect::<Result<_>>()?,
+                None => {
+                    data.scenes.iter().map(|s| EuclideanScene::new(s, model.as_ref(), device)).collect::<Result<_>>()?
+                }
             })
         };
         let (train, val) = (scenes(Split::Train, train)?, scenes(Split::Val, val)?);

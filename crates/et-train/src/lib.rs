@@ -47,9 +47,9 @@ pub use config::{Anchoring, Batching, InputSpace, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
     BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, NormalisedObservation,
-    OptimizerKind,
-    PECNET_VAL_PEDS, ProtocolMetrics, Schedule, accumulation_groups, build_euclidean, euclidean_accumulate,
-    gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe, recipe_of as euclidean_recipe_of, sample_paths,
+    OptimizerKind, PECNET_VAL_PEDS, ProtocolMetrics, Schedule, accumulation_groups, build_euclidean,
+    euclidean_accumulate, gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe,
+    recipe_of as euclidean_recipe_of, sample_paths,
 };
 pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};

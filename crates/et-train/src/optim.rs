@@ -1,6 +1,8 @@
 //! Optimizers with inspectable state (PyTorch's updates, so a checkpoint can hold the moments and
 //! a resumed run continues exactly), and global-norm gradient clipping.
 
+mod fused;
+
 use tch::{Kind, Tensor};
 
 /// What the trainer needs of an optimizer.
@@ -29,7 +31,9 @@ fn zero_grads(params: &mut [(String, Tensor)]) {
 /// Like `torch.nn.utils.clip_grad_norm_`.
 fn clip_grads(params: &[(String, Tensor)], max_norm: f64) -> f64 {
     let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).filter(Tensor::defined).collect();
-    let total = grads.iter().map(|g| g.square().sum(Kind::Double).double_value(&[])).sum::<f64>().sqrt();
+    let square_norm =
+        |g: &Tensor| fused::sum_of_squares(g).unwrap_or_else(|| g.square().sum(Kind::Double).double_value(&[]));
+    let total = grads.iter().map(square_norm).sum::<f64>().sqrt();
     let coef = max_norm / (total + 1e-6);
     if coef < 1.0 {
         for mut g in grads {
@@ -76,6 +80,25 @@ impl Optimizer for Sgd {
     }
 }
 
+/// One parameter's Adam update, in place, with PyTorch's single-tensor arithmetic:
+/// `m ← m + (1 − β₁)(g − m)` (its `lerp_`), `v ← β₂·v + (1 − β₂)·g²`,
+/// `θ ← θ − step_size · m / (√v / bias2_sqrt + ε)`.
+///
+/// The update is memory-bound: on contiguous CPU tensors of one float kind it is a single fused
+/// pass over θ, m, v and g ([`fused`]); otherwise (CUDA, mixed kinds) libtorch's in-place ops.
+fn adam_update(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, step_size: f64, bias2_sqrt: f64) {
+    let constants = fused::AdamConstants { beta1: BETA1, beta2: BETA2, eps: EPS, step_size, bias2_sqrt };
+    if fused::adam(p, m, v, g, &constants) {
+        return;
+    }
+    let _ = m.lerp_(g, 1.0 - BETA1);
+    let _ = v.g_mul_scalar_(BETA2).addcmul_(g, &(g * (1.0 - BETA2)));
+    // tch's addcdiv_ has no `value`: the step's sign and size go into the denominator.
+    let mut denom = v.sqrt();
+    let _ = denom.g_div_scalar_(bias2_sqrt).g_add_scalar_(EPS).g_div_scalar_(-step_size);
+    let _ = p.addcdiv_(m, &denom);
+}
+
 /// PyTorch's `AdamW` (β = (0.9, 0.999), ε = 1e-8, decoupled weight decay).
 pub struct AdamW {
     params: Vec<(String, Tensor)>,
@@ -120,11 +143,10 @@ impl Optimizer for AdamW {
                 if !g.defined() {
                     continue;
                 }
-                let _ = p.g_mul_scalar_(1.0 - lr * self.weight_decay);
-                let _ = m.g_mul_scalar_(BETA1).g_add_(&(&g * (1.0 - BETA1)));
-                let _ = v.g_mul_scalar_(BETA2).g_add_(&(g.square() * (1.0 - BETA2)));
-                let denom = v.sqrt() / bias2_sqrt + EPS;
-                let _ = p.g_sub_(&(&*m / denom * (lr / bias1)));
+                if self.weight_decay != 0.0 {
+                    let _ = p.g_mul_scalar_(1.0 - lr * self.weight_decay);
+                }
+                adam_update(p, m, v, &g, lr / bias1, bias2_sqrt);
             }
         });
     }
@@ -211,10 +233,7 @@ impl Optimizer for Adam {
                     continue;
                 }
                 let g = if weight_decay != 0.0 { g + &*p * weight_decay } else { g };
-                let _ = m.g_mul_scalar_(BETA1).g_add_(&(&g * (1.0 - BETA1)));
-                let _ = v.g_mul_scalar_(BETA2).g_add_(&(g.square() * (1.0 - BETA2)));
-                let denom = v.sqrt() / bias2_sqrt + EPS;
-                let _ = p.g_sub_(&(&*m / denom * (lr / bias1)));
+                adam_update(p, m, v, &g, lr / bias1, bias2_sqrt);
             }
         });
     }

@@ -124,7 +124,8 @@ fn an_overfitted_et_input_sgcn_predicts_in_world_coordinates_better_than_constan
 
 #[test]
 fn the_et_input_is_refused_where_it_is_not_built() {
-    let stgcnn = TrainConfig { input: Some(InputSpace::Et), ..TrainConfig::euclidean("zara1", "stgcnn").expect("recipe") };
+    let stgcnn =
+        TrainConfig { input: Some(InputSpace::Et), ..TrainConfig::euclidean("zara1", "stgcnn").expect("recipe") };
     let message = stgcnn.validated().expect_err("no ET-input STGCNN").to_string();
     assert!(message.contains("Euclidean sgcn only") && message.contains("stgcnn"), "{message}");
     let et_space = TrainConfig { input: Some(InputSpace::Et), baseline: "sgcn".into(), ..TrainConfig::default() };

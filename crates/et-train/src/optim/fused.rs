@@ -1,0 +1,202 @@
+//! Single-pass optimizer kernels over the raw data of CPU tensors.
+//!
+//! tch 0.26 binds neither `_fused_adam_` nor the `_foreach_` ops. Adam through libtorch's ops
+//! makes a pass over memory per op where one suffices, and the clipping norm one more per
+//! parameter. These kernels read each array once; with them a whole ET-PECNet eth epoch went from
+//! 4.3 to 3.3 s and an ET-LB-EBM one from 3.2 to 2.2 s (1 thread; docs/training.md).
+//! They run only where that is sound — CPU, contiguous, one float kind, distinct equal-length
+//! arrays — and say so by their return value; the caller falls back to libtorch's ops otherwise.
+#![allow(unsafe_code)]
+
+use tch::{Device, Kind, Tensor};
+
+/// The scalars of one Adam step (see `adam_update`).
+pub(super) struct AdamConstants {
+    pub(super) beta1: f64,
+    pub(super) beta2: f64,
+    pub(super) eps: f64,
+    /// `lr / (1 − β₁ᵗ)`.
+    pub(super) step_size: f64,
+    /// `√(1 − β₂ᵗ)`.
+    pub(super) bias2_sqrt: f64,
+}
+
+/// The float element types the kernels run on.
+trait Real: Copy + std::ops::Add<Output = Self> + std::ops::Sub<Output = Self> + std::ops::Mul<Output = Self> {
+    const KIND: Kind;
+    fn of(value: f64) -> Self;
+    fn to_f64(self) -> f64;
+    fn sqrt(self) -> Self;
+    fn div(self, other: Self) -> Self;
+}
+
+impl Real for f32 {
+    const KIND: Kind = Kind::Float;
+    fn of(value: f64) -> Self {
+        value as f32
+    }
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+    fn div(self, other: Self) -> Self {
+        self / other
+    }
+}
+
+impl Real for f64 {
+    const KIND: Kind = Kind::Double;
+    fn of(value: f64) -> Self {
+        value
+    }
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    fn div(self, other: Self) -> Self {
+        self / other
+    }
+}
+
+/// Whether `t` can be read as a plain slice of `n` elements of `kind`.
+fn plain(t: &Tensor, kind: Kind, n: usize) -> bool {
+    t.device() == Device::Cpu && t.kind() == kind && t.is_contiguous() && t.numel() == n
+}
+
+/// The elements of `t`, which [`plain`] has accepted.
+///
+/// # Safety
+/// `t` must be a contiguous CPU tensor of `T::KIND` holding `n` elements, which nothing writes
+/// while the slice is alive.
+unsafe fn elements<T: Real>(t: &Tensor, n: usize) -> &[T] {
+    if n == 0 {
+        return &[];
+    }
+    // SAFETY: the caller's contract: `data_ptr` points at `n` initialised `T`s.
+    unsafe { std::slice::from_raw_parts(t.data_ptr().cast::<T>(), n) }
+}
+
+/// The elements of `t`, writable.
+///
+/// # Safety
+/// As [`elements`], and no other slice of `t`'s storage may be alive while this one is.
+unsafe fn elements_mut<T: Real>(t: &mut Tensor, n: usize) -> &mut [T] {
+    if n == 0 {
+        return &mut [];
+    }
+    // SAFETY: the caller's contract: `n` initialised `T`s, reachable only through this slice.
+    unsafe { std::slice::from_raw_parts_mut(t.data_ptr().cast::<T>(), n) }
+}
+
+/// Adam's update of `p`, `m` and `v` in one pass; `false` (nothing changed) where the tensors
+/// are not four distinct plain arrays of one float kind.
+pub(super) fn adam(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, c: &AdamConstants) -> bool {
+    match p.kind() {
+        Kind::Float => adam_typed::<f32>(p, m, v, g, c),
+        Kind::Double => adam_typed::<f64>(p, m, v, g, c),
+        _ => false,
+    }
+}
+
+fn adam_typed<T: Real>(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, c: &AdamConstants) -> bool {
+    let n = p.numel();
+    let tensors = [&*p, &*m, &*v, g];
+    if !tensors.iter().all(|t| plain(t, T::KIND, n)) {
+        return false;
+    }
+    let pointers = tensors.map(|t| t.data_ptr() as usize);
+    if n > 0 && (1..4).any(|i| pointers[..i].contains(&pointers[i])) {
+        return false;
+    }
+    // SAFETY: all four are plain arrays of n `T`s (checked above) with distinct storage
+    // (`zeros_like` moments, the parameter and its gradient), and nothing else reads or writes
+    // them during the loop: the optimizer runs between backward passes, under `no_grad`.
+    let (p, m, v, g) =
+        unsafe { (elements_mut::<T>(p, n), elements_mut::<T>(m, n), elements_mut::<T>(v, n), elements::<T>(g, n)) };
+    let (one_minus_beta1, beta2, one_minus_beta2) = (T::of(1.0 - c.beta1), T::of(c.beta2), T::of(1.0 - c.beta2));
+    let (bias2_sqrt, eps, step_size) = (T::of(c.bias2_sqrt), T::of(c.eps), T::of(c.step_size));
+    for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g.iter()) {
+        *m = *m + one_minus_beta1 * (g - *m);
+        // ATen's association: `lerp_` for m, `mul_` then `addcmul_` (value · t₁ · t₂) for v, and
+        // `addcdiv_` (value · t₁ / t₂) for θ.
+        *v = beta2 * *v + one_minus_beta2 * g * g;
+        let denom = v.sqrt().div(bias2_sqrt) + eps;
+        *p = *p - step_size * m.div(denom);
+    }
+    true
+}
+
+/// `Σ t²` accumulated in f64 in one pass, or `None` where `t` is not a plain float array.
+pub(super) fn sum_of_squares(t: &Tensor) -> Option<f64> {
+    match t.kind() {
+        Kind::Float => sum_of_squares_typed::<f32>(t),
+        Kind::Double => sum_of_squares_typed::<f64>(t),
+        _ => None,
+    }
+}
+
+fn sum_of_squares_typed<T: Real>(t: &Tensor) -> Option<f64> {
+    let n = t.numel();
+    if !plain(t, T::KIND, n) {
+        return None;
+    }
+    // SAFETY: a plain array of n `T`s (checked above), only read here.
+    let values: &[T] = unsafe { elements::<T>(t, n) };
+    // Eight independent partial sums, so that the loop vectorises instead of waiting on one adder.
+    let mut lanes = [0.0f64; 8];
+    let chunks = values.chunks_exact(lanes.len());
+    let rest: f64 = chunks.remainder().iter().map(|x| x.to_f64() * x.to_f64()).sum();
+    for chunk in chunks {
+        for (lane, x) in lanes.iter_mut().zip(chunk) {
+            *lane += x.to_f64() * x.to_f64();
+        }
+    }
+    Some(lanes.iter().sum::<f64>() + rest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fused pass against libtorch's ops on the same random arrays.
+    #[test]
+    fn fused_adam_matches_libtorchs_ops() {
+        tch::manual_seed(3);
+        for kind in [Kind::Float, Kind::Double] {
+            let normal = || Tensor::randn([1031], (kind, Device::Cpu));
+            let (mut p, mut m, g) = (normal(), normal(), normal());
+            let mut v = Tensor::rand([1031], (kind, Device::Cpu));
+            let c = AdamConstants { beta1: 0.9, beta2: 0.999, eps: 1e-8, step_size: 0.01 / 0.19, bias2_sqrt: 0.0447 };
+            let expected_m = &m + (&g - &m) * (1.0 - c.beta1);
+            let expected_v = &v * c.beta2 + &g * &g * (1.0 - c.beta2);
+            let expected_p = &p - &expected_m / (expected_v.sqrt() / c.bias2_sqrt + c.eps) * c.step_size;
+            assert!(adam(&mut p, &mut m, &mut v, &g, &c));
+            let tolerance = if kind == Kind::Float { 1e-5 } else { 1e-12 };
+            for (got, want) in [(&p, &expected_p), (&m, &expected_m), (&v, &expected_v)] {
+                let gap = (got - want).abs().max().double_value(&[]);
+                assert!(gap < tolerance, "{kind:?}: {gap}");
+            }
+        }
+    }
+
+    #[test]
+    fn fused_kernels_refuse_what_they_cannot_read() {
+        let c = AdamConstants { beta1: 0.9, beta2: 0.999, eps: 1e-8, step_size: 0.1, bias2_sqrt: 0.1 };
+        let mut p = Tensor::ones([4, 3], (Kind::Float, Device::Cpu));
+        let mut strided = Tensor::ones([3, 4], (Kind::Float, Device::Cpu)).tr();
+        let mut double = Tensor::ones([4, 3], (Kind::Double, Device::Cpu));
+        let (mut v, g) = (p.zeros_like(), p.ones_like());
+        assert!(!adam(&mut p, &mut strided, &mut v, &g, &c), "non-contiguous moment");
+        assert!(!adam(&mut p, &mut double, &mut v, &g, &c), "mixed kinds");
+        assert!(!adam(&mut p, &mut v.shallow_clone(), &mut v, &g, &c), "aliased arrays");
+        assert_eq!(p, Tensor::ones([4, 3], (Kind::Float, Device::Cpu)), "a refusal changes nothing");
+        assert_eq!(sum_of_squares(&strided), None);
+        assert_eq!(sum_of_squares(&Tensor::from_slice(&[1i64, 2])), None);
+        let values = Tensor::arange(21, (Kind::Float, Device::Cpu));
+        assert_eq!(sum_of_squares(&values), Some((0..21).map(|i| f64::from(i * i)).sum()));
+    }
+}
