@@ -10,7 +10,8 @@
 //! - the decoder is seeded only by the **last row of X**, the batch-centred y-origin: every one of
 //!   the k decoder tokens of an agent carries that one value, told apart by the time PE alone;
 //! - `agent_mask` is all zeros, so every agent attends to every agent of the batch, **across the
-//!   scenes of a collated batch** (the scene sizes are ignored);
+//!   scenes of a collated batch** (the scene sizes are ignored), unless the non-reference option
+//!   [`AgentformerConfig::scene_attention`] asks for attention within each scene;
 //! - the official k-step decoding loop (nz = 0, nothing fed back) is **one pass** over k identical
 //!   input tokens per agent under a block-causal mask, exactly the official loop's last pass (the
 //!   argument is on [`EtAgentformer::decode_pass`]; `tests/agentformer.rs` checks that every
@@ -88,6 +89,12 @@ pub struct AgentformerConfig {
     pub decoder_layers: i64,
     /// Rows of the sinusoidal PE table, `max_t_len` (200); at least k + 2.
     pub max_t_len: i64,
+    /// **Not the reference** (false there): attend within each scene of a collated batch instead
+    /// of across the whole batch (the official `agent_mask` is all zeros). Exactly the model run
+    /// on each scene alone, so attention costs Σ (8·nᵢ)² instead of (8·Σ nᵢ)². A named, recorded
+    /// option for cells that could not afford the reference's cost (docs/training.md).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub scene_attention: bool,
 }
 
 impl Default for AgentformerConfig {
@@ -100,6 +107,7 @@ impl Default for AgentformerConfig {
             encoder_layers: 2,
             decoder_layers: 2,
             max_t_len: 200,
+            scene_attention: false,
         }
     }
 }
@@ -178,6 +186,7 @@ pub struct EtAgentformer {
     decoder: FutureDecoder,
     k: i64,
     samples: i64,
+    scene_attention: bool,
 }
 
 impl EtAgentformer {
@@ -197,6 +206,7 @@ impl EtAgentformer {
             decoder: FutureDecoder::new(&root.sub("future_decoder"), config, samples),
             k,
             samples,
+            scene_attention: config.scene_attention,
         }
     }
 
@@ -287,8 +297,21 @@ impl Backbone for EtAgentformer {
         "agentformer"
     }
 
-    /// Ignores the scene sizes: the official bridge attends across the scenes of a batch.
+    /// Ignores the scene sizes, as the official bridge, which attends across the scenes of a
+    /// batch; with [`AgentformerConfig::scene_attention`], runs each scene on its own.
     fn forward(&self, input: &EtInput, train: bool) -> et_backbone::Result<Tensor> {
-        self.run(input, self.k, &mut Pass::untraced(train))
+        let mut pass = Pass::untraced(train);
+        if !self.scene_attention || input.scene_sizes.len() < 2 {
+            return self.run(input, self.k, &mut pass);
+        }
+        input.check_scene_sizes(self.name())?;
+        let mut start = 0;
+        let mut outputs = Vec::with_capacity(input.scene_sizes.len());
+        for &size in input.scene_sizes.iter().filter(|&&size| size > 0) {
+            let scene = EtInput { x: input.x.narrow(1, start, size), prepared: Vec::new(), scene_sizes: vec![size] };
+            outputs.push(self.run(&scene, self.k, &mut pass)?);
+            start += size;
+        }
+        Ok(Tensor::cat(&outputs, 1))
     }
 }

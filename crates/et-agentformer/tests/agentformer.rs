@@ -171,3 +171,22 @@ fn configs_default_to_the_reference_and_reject_bad_sizes() {
     let batch = input(&model, Tensor::randn([6, 2], (Kind::Float, Device::Cpu)), vec![2]);
     assert_eq!(model.forward(&batch, true).expect("forward").size(), [4, 2, 3]);
 }
+
+#[test]
+fn scene_attention_is_each_scene_run_alone() {
+    let (vars, reference) = model();
+    let mut scene_vars = VarStore::new(Device::Cpu);
+    let config = AgentformerConfig { scene_attention: true, ..AgentformerConfig::default() };
+    let scenewise = EtAgentformer::new(&scene_vars.root(), 6, 20, &config);
+    scene_vars.copy(&vars).expect("the same parameters");
+    let x = Tensor::randn([8, 7], (Kind::Float, Device::Cpu));
+    let out = scenewise.forward(&input(&scenewise, x.shallow_clone(), vec![3, 0, 4]), false).expect("scenewise");
+    let alone: Vec<Tensor> = [(0, 3), (3, 4)]
+        .into_iter()
+        .map(|(start, n)| reference.forward(&input(&reference, x.narrow(1, start, n), vec![n]), false).expect("alone"))
+        .collect();
+    assert!(max_diff(&out, &Tensor::cat(&alone, 1)) < 1e-6);
+    let across = reference.forward(&input(&reference, x.shallow_clone(), vec![3, 0, 4]), false).expect("reference");
+    assert!(max_diff(&out, &across) > 1e-6, "the reference attends across scenes");
+    assert!(scenewise.forward(&input(&scenewise, x.shallow_clone(), vec![3, 3]), false).is_err(), "sizes sum to 6 ≠ 7");
+}

@@ -107,6 +107,21 @@ pub struct EtInput {
 }
 
 impl EtInput {
+    /// Checks that `scene_sizes` are non-negative and sum to N, the columns of `x`; the error
+    /// names `backbone`.
+    pub fn check_scene_sizes(&self, backbone: &'static str) -> Result<()> {
+        let n = self.x.size().get(1).copied().unwrap_or(0);
+        if self.scene_sizes.iter().any(|&s| s < 0) || self.scene_sizes.iter().sum::<i64>() != n {
+            return Err(Error::Shape {
+                backbone,
+                tensor: "scene_sizes",
+                got: self.scene_sizes.clone(),
+                expected: format!("non-negative sizes summing to N = {n}"),
+            });
+        }
+        Ok(())
+    }
+
     /// The reference's `scene_mask` of this batch; see [`scene_mask`].
     pub fn scene_mask(&self) -> Tensor {
         scene_mask(&self.scene_sizes, self.x.device())

@@ -178,14 +178,7 @@ impl EtPecnet {
         let n = input.x.size().get(1).copied().unwrap_or(0);
         et_backbone::check_shape(NAME, "X", &input.x, &[self.k + 2, n])?;
         // Checked before building the mask, which would try to allocate for a negative size.
-        if input.scene_sizes.iter().any(|&s| s < 0) || input.scene_sizes.iter().sum::<i64>() != n {
-            return Err(et_backbone::Error::Shape {
-                backbone: NAME,
-                tensor: "scene_sizes",
-                got: input.scene_sizes.clone(),
-                expected: format!("non-negative sizes summing to N = {n}"),
-            });
-        }
+        input.check_scene_sizes(NAME)?;
         let mask = input.scene_mask();
         let past = input.x.narrow(0, 0, self.k).tr(); // (N, k)
         // The origin is both the "destination" and `initial_pos` (§8 item 9).

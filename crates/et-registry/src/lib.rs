@@ -17,6 +17,7 @@
 //! assert!(error.to_string().contains("stgcnn"), "{error}");
 //! ```
 
+pub use et_agentformer::AgentformerConfig;
 use et_backbone::Backbone;
 use serde::{Deserialize, Serialize};
 use tch::nn;
@@ -67,7 +68,7 @@ pub enum BackboneConfig {
     /// PECNet.
     Pecnet(et_pecnet::PecnetConfig),
     /// AgentFormer.
-    Agentformer(et_agentformer::AgentformerConfig),
+    Agentformer(AgentformerConfig),
     /// LB-EBM.
     Lbebm(et_lbebm::LbebmConfig),
     /// Social-Implicit.

@@ -194,6 +194,15 @@ pub fn existing(dir: &Path) -> Option<PathBuf> {
 /// check (a `"checksums": 0` let corrupt weights load).
 fn verify(dir: &Path, name: &str) -> Result<()> {
     let state = read_state(dir)?;
+    if !dir.join(name).exists() {
+        // What a clone of a cell in progress holds: its record is committed, its weights are not.
+        return Err(Error::Checkpoint {
+            path: dir.join(name),
+            message: "missing beside the snapshot's state.json (a clone carries a run's record, not its \
+                      resumable weights); delete the run folder to train it anew"
+                .into(),
+        });
+    }
     let malformed = |found: &Value| Error::Checkpoint {
         path: dir.join("state.json"),
         message: format!("checksums: expected an object with the hex checksum of {name}, found {found}"),
@@ -337,6 +346,18 @@ mod tests {
         std::fs::write(&path, bytes).expect("writes");
         let error = load_weights(&dir, &mut vars).expect_err("corrupt");
         assert!(error.to_string().contains("weights.safetensors") && error.to_string().contains("corrupt"), "{error}");
+    }
+
+    #[test]
+    fn a_snapshot_without_its_weights_is_an_error_saying_how_to_start_anew() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("latest");
+        let mut vars = VarStore::new(tch::Device::Cpu);
+        let _w = vars.root().var("w", &[4], tch::nn::Init::Const(1.5));
+        save(&dir, &snapshot(&vars, 1)).expect("saves");
+        std::fs::remove_file(dir.join("weights.safetensors")).expect("removes");
+        let error = load_weights(&dir, &mut vars).expect_err("no weights").to_string();
+        assert!(error.contains("weights.safetensors") && error.contains("delete the run folder"), "{error}");
     }
 
     #[test]

@@ -100,8 +100,8 @@ pub struct Cell {
     pub variant: Variant,
 }
 
-/// A cell's model: its space's own, or one of Table 4's steps from the original to the method
-/// (docs/ablations.md), named in the cell after the space.
+/// A cell's model: its space's own, one of Table 4's steps from the original to the method
+/// (docs/ablations.md), or a named deviation from the reference, named in the cell after the space.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Variant {
     /// The method in ET space, the original in Euclidean space.
@@ -111,6 +111,9 @@ pub enum Variant {
     /// The original's output on the ET input (Table 4's "+ Observed trajectory"):
     /// `-euclidean-etinput-`.
     EtInput,
+    /// ET-AgentFormer attending within each scene of a collated batch, not across the batch
+    /// (`AgentformerConfig::scene_attention`; docs/training.md): `-et-sceneattn-`.
+    SceneAttention,
 }
 
 impl Variant {
@@ -120,6 +123,7 @@ impl Variant {
             Variant::Model => None,
             Variant::NoAnchors => Some(("noanchors", Space::Et)),
             Variant::EtInput => Some(("etinput", Space::Euclidean)),
+            Variant::SceneAttention => Some(("sceneattn", Space::Et)),
         }
     }
 }
@@ -218,10 +222,10 @@ impl Cell {
     /// Inverse of [`Cell::name`], checking each part.
     pub fn parse(name: &str) -> Result<Self> {
         let mut parts: Vec<&str> = name.split('-').collect();
-        let tagged = [Variant::NoAnchors, Variant::EtInput].into_iter().find(|variant| {
-            variant.tag().is_some_and(|(tag, space)| {
-                parts.get(1) == Some(&space_name(space)) && parts.get(2) == Some(&tag)
-            })
+        let tagged = [Variant::NoAnchors, Variant::EtInput, Variant::SceneAttention].into_iter().find(|variant| {
+            variant
+                .tag()
+                .is_some_and(|(tag, space)| parts.get(1) == Some(&space_name(space)) && parts.get(2) == Some(&tag))
         });
         if tagged.is_some() {
             parts.remove(2);
@@ -231,9 +235,13 @@ impl Cell {
             [backbone, space, dataset, seed] => (backbone, space, dataset, seed, None),
             [backbone, space, dataset, seed, patience] => (backbone, space, dataset, seed, Some(patience)),
             _ => bail!(
-                "cell {name:?}: expected <backbone>-<et[-noanchors]|euclidean[-etinput]>-<dataset>-s<seed>[-p<patience>]"
+                "cell {name:?}: expected \
+                 <backbone>-<et[-noanchors|-sceneattn]|euclidean[-etinput]>-<dataset>-s<seed>[-p<patience>]"
             ),
         };
+        if variant == Variant::SceneAttention && backbone != "agentformer" {
+            bail!("cell {name:?}: sceneattn (attention within each scene) is an AgentFormer option, not {backbone}'s");
+        }
         let patience = patience
             .map(|p| {
                 let value = p.strip_prefix('p').and_then(|p| p.parse::<usize>().ok()).filter(|&p| p > 0);
@@ -262,9 +270,11 @@ impl Cell {
             "euclidean" => Space::Euclidean,
             _ => return None,
         };
-        let variant = match (record["config"]["anchors"].as_str(), record["config"]["input"].as_str()) {
+        let config = &record["config"];
+        let variant = match (config["anchors"].as_str(), config["input"].as_str()) {
             (Some("none"), _) => Variant::NoAnchors,
             (_, Some("et")) => Variant::EtInput,
+            _ if config["backbone"]["agentformer"]["scene_attention"] == true => Variant::SceneAttention,
             _ => Variant::Model,
         };
         Some(Self {
@@ -344,6 +354,10 @@ impl Cell {
             Variant::Model => {}
             Variant::NoAnchors => config.anchors = Some(Anchoring::None),
             Variant::EtInput => config.input = Some(InputSpace::Et),
+            Variant::SceneAttention => {
+                let sizes = et_registry::AgentformerConfig { scene_attention: true, ..Default::default() };
+                config.backbone = Some(et_registry::BackboneConfig::Agentformer(sizes));
+            }
         }
         // Cells on SDD and GCS are a family of their own, begun after the k-means of
         // scikit-learn's algorithm landed: they use it (the reference's), not linfa's, which the
@@ -582,6 +596,28 @@ mod tests {
     }
 
     #[test]
+    fn scene_attention_cells_are_agentformer_et_cells_with_the_option_recorded() {
+        let cell = Cell::parse("agentformer-et-sceneattn-univ-s0-p20").expect("parses");
+        assert_eq!((cell.variant, cell.space, cell.patience), (Variant::SceneAttention, Space::Et, Some(20)));
+        assert_eq!(cell.name(), "agentformer-et-sceneattn-univ-s0-p20");
+        let config = cell.config(None).expect("config");
+        let record = serde_json::json!({
+            "space": "et", "backbone": "agentformer", "dataset": "univ", "seed": 0, "patience": 20,
+            "config": serde_json::to_value(&config).expect("serialises"),
+        });
+        assert_eq!(Cell::of_record(&record).expect("a cell").name(), cell.name());
+        // The reference's cell records no option, so its record names the reference's cell.
+        let reference = Cell::parse("agentformer-et-univ-s0-p20").expect("parses").config(None).expect("config");
+        let record = serde_json::json!({
+            "space": "et", "backbone": "agentformer", "dataset": "univ", "seed": 0, "patience": 20,
+            "config": serde_json::to_value(&reference).expect("serialises"),
+        });
+        assert_eq!(Cell::of_record(&record).expect("a cell").variant, Variant::Model);
+        assert!(Cell::parse("sgcn-et-sceneattn-univ-s0").is_err(), "an AgentFormer option only");
+        assert!(Cell::parse("agentformer-euclidean-sceneattn-univ-s0").is_err(), "ET space only");
+    }
+
+    #[test]
     fn listed_commands_cover_exactly_the_unfinished_cells_and_a_copied_result_counts_as_finished() {
         let root = tempfile::tempdir().expect("tempdir");
         let cells_dir = root.path().join("cells");
@@ -633,7 +669,10 @@ mod tests {
         assert_eq!((vae.seed, dlow.seed), (2, 2));
         let run = dlow.agentformer_run();
         assert_eq!(run.vae_checkpoint.as_deref(), Some("cells/agentformer-euclidean-zara1-s2/vae/best"));
-        assert_eq!((run.train_frame_stride, run.sample_k, run.max_train_agents, run.select_on_val), (4, 5, Some(32), true));
+        assert_eq!(
+            (run.train_frame_stride, run.sample_k, run.max_train_agents, run.select_on_val),
+            (4, 5, Some(32), true)
+        );
         assert_eq!(vae.agentformer_run().vae_checkpoint, None);
         assert!(!et_train::agentformer_reductions(vae).is_empty());
         let quick = cell.stages(cell_dir, Some(1)).expect("stages");
@@ -644,9 +683,7 @@ mod tests {
 
     #[test]
     fn a_record_names_its_cell_with_its_variant_and_patience() {
-        let record = |config: Value, patience: Value| {
-            json!({"backbone": "sgcn", "space": "et", "dataset": "univ", "seed": 0, "patience": patience, "config": config})
-        };
+        let record = |config: Value, patience: Value| json!({"backbone": "sgcn", "space": "et", "dataset": "univ", "seed": 0, "patience": patience, "config": config});
         let name = |r: &Value| Cell::of_record(r).expect("a cell").name();
         assert_eq!(name(&record(json!({"anchors": "none"}), json!(20))), "sgcn-et-noanchors-univ-s0-p20");
         assert_eq!(name(&record(json!({}), Value::Null)), "sgcn-et-univ-s0");

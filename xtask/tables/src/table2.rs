@@ -65,21 +65,37 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// Every finished cell of the given backbones on the given datasets, any seed, in name order; the
-/// models' own cells only (Table 4's ablation variants are not a backbone's result).
+/// models' own cells only (Table 4's ablation variants are not a backbone's result), except that
+/// ET-AgentFormer cells with attention within each scene ([`Variant::SceneAttention`]) stand in
+/// for a scene where no cell of the reference's cost has finished (reports mark them ◇).
 pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
     let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
     let mut names: Vec<String> = entries.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect();
     names.sort();
+    let mut stand_ins = Vec::new();
     for name in names {
         let Ok(cell) = Cell::parse(&name) else { continue };
         let wanted = backbones.contains(&cell.backbone.as_str())
             && datasets.contains(&cell.dataset.as_str())
-            && cell.variant == Variant::Model;
+            && matches!(cell.variant, Variant::Model | Variant::SceneAttention);
         if let Some(value) = wanted.then(|| cell.finished(cells_dir)).transpose()?.flatten() {
-            finished.push(value);
+            if cell.variant == Variant::SceneAttention {
+                stand_ins.push((cell, value));
+            } else {
+                finished.push(value);
+            }
         }
     }
+    let has_reference = |cell: &Cell, finished: &[Value]| {
+        finished.iter().filter_map(Cell::of_record).any(|c| {
+            (c.backbone.as_str(), c.space, c.dataset.as_str())
+                == (cell.backbone.as_str(), cell.space, cell.dataset.as_str())
+        })
+    };
+    let stand_ins: Vec<Value> =
+        stand_ins.into_iter().filter(|(cell, _)| !has_reference(cell, &finished)).map(|(_, value)| value).collect();
+    finished.extend(stand_ins);
     Ok(finished)
 }
 
@@ -105,6 +121,22 @@ impl<'a> Finished<'a> {
         self.groups.get(&key).is_some_and(|cs| cs.iter().any(|c| !c["patience"].is_null()))
     }
 
+    /// Whether the group's cells attend within each scene (ET-AgentFormer standing in for the
+    /// reference's cost; footnoted ◇).
+    pub fn scene_attention(&self, backbone: &str, dataset: &str, space: &str) -> bool {
+        let key = (backbone.to_string(), dataset.to_string(), space.to_string());
+        self.groups.get(&key).is_some_and(|cs| {
+            cs.iter().any(|c| Cell::of_record(c).is_some_and(|cell| cell.variant == Variant::SceneAttention))
+        })
+    }
+
+    /// The group's footnote marks: ‡ ([`Self::early_stopped`]), ◇ ([`Self::scene_attention`]).
+    pub fn marks(&self, backbone: &str, dataset: &str, space: &str) -> String {
+        let early = if self.early_stopped(backbone, dataset, space) { "‡" } else { "" };
+        let scene = if self.scene_attention(backbone, dataset, space) { "◇" } else { "" };
+        format!("{early}{scene}")
+    }
+
     /// The label of the group's model where its runs were reduced (the Euclidean AgentFormer's
     /// §7 reductions: "AgentFormer (reduced)"), from the finished cells' configs.
     pub fn reduced_label(&self, backbone: &str, dataset: &str, space: &str) -> Option<&'static str> {
@@ -112,7 +144,11 @@ impl<'a> Finished<'a> {
             return None;
         }
         let key = (backbone.to_string(), dataset.to_string(), space.to_string());
-        let configs = self.groups.get(&key)?.iter().filter_map(|c| serde_json::from_value::<TrainConfig>(c["config"].clone()).ok());
+        let configs = self
+            .groups
+            .get(&key)?
+            .iter()
+            .filter_map(|c| serde_json::from_value::<TrainConfig>(c["config"].clone()).ok());
         configs.map(|config| et_train::agentformer_label(&config)).find(|label| *label == et_train::REDUCED_LABEL)
     }
 
@@ -178,7 +214,9 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
          band (ETH/UCY: ±0.02 m in ET space, ±0.05 m in Euclidean space; SDD, GCS: ±0.5 px). AVG = \
          mean of the five ETH/UCY scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
          scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
-         docs/early-stopping.md), not the reference's 256 epochs. The Euclidean PECNet† is reported \
+         docs/early-stopping.md), not the reference's 256 epochs. ◇: ET-AgentFormer attending within \
+         each scene of a batch (`…-et-sceneattn-…`; docs/training.md), not across the batch as the \
+         reference does, where the reference's cell has not finished. The Euclidean PECNet† is reported \
          by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
          destination nearest the truth, FDE = min over 20 destinations), as the paper's column is; \
          its best-of-20 ADE/FDE stay in its `cell.json`. The Euclidean AgentFormer† likewise, by its \
@@ -229,7 +267,8 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
 /// One scene × space line of a backbone's section (ADE and FDE with three decimals in metres,
 /// two in pixels, as the paper prints them).
 fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper: &[f64; 4], gain: f64) -> String {
-    let mark = if data.early_stopped(backbone, ds, space) { " ‡" } else { "" };
+    let marks = data.marks(backbone, ds, space);
+    let mark = if marks.is_empty() { marks } else { format!(" {marks}") };
     let model = data.reduced_label(backbone, ds, space).map_or(String::new(), |label| format!(" ({label})"));
     let mut line = format!("| {}{mark} | {space}{model} |", ds.to_uppercase());
     let decimals = |metric: usize| if metric < 2 && PIXEL_DATASETS.contains(&ds) { 2 } else { 3 };
@@ -275,5 +314,32 @@ mod tests {
         }
         let finished = finished_cells(root.path(), &["sgcn"], &SCENES).expect("reads");
         assert_eq!(finished, vec![serde_json::json!({"name": "sgcn-et-univ-s0-p20"})]);
+    }
+
+    #[test]
+    fn scene_attention_cells_stand_in_only_where_the_reference_cell_is_missing_and_are_marked() {
+        let root = tempfile::tempdir().expect("tempdir");
+        for name in [
+            "agentformer-et-univ-s0-p20",
+            "agentformer-et-sceneattn-univ-s0-p20",
+            "agentformer-et-sceneattn-eth-s0-p20",
+        ] {
+            let cell = Cell::parse(name).expect("parses");
+            let config = serde_json::to_value(cell.config(None).expect("config")).expect("serialises");
+            let record = json!({
+                "backbone": "agentformer", "space": "et", "dataset": cell.dataset, "seed": 0, "patience": 20,
+                "config": config, "ade": 0.3, "fde": 0.5,
+            });
+            let dir = root.path().join(name);
+            std::fs::create_dir_all(&dir).expect("mkdir");
+            std::fs::write(dir.join("cell.json"), record.to_string()).expect("write");
+        }
+        let finished = finished_cells(root.path(), &["agentformer"], &SCENES).expect("reads");
+        let names: Vec<String> = finished.iter().map(|c| Cell::of_record(c).expect("a cell").name()).collect();
+        assert_eq!(names, ["agentformer-et-univ-s0-p20", "agentformer-et-sceneattn-eth-s0-p20"]);
+        let data = Finished::new(&finished);
+        assert_eq!(data.marks("agentformer", "eth", "et"), "‡◇");
+        assert_eq!(data.marks("agentformer", "univ", "et"), "‡");
+        assert!(table2_line(&data, "agentformer", "eth", "et", &[0.0; 4], 0.0).starts_with("| ETH ‡◇ | et |"));
     }
 }

@@ -54,7 +54,10 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, patience: Option<usize>
          Rows marked *quoted* are the paper's numbers for other methods, not ours. Each ET row shows \
          ours (mean over finished seeds) / the paper's; AVG = mean of the five scenes, once all five \
          are finished. † as in the paper: GitHub issues of the original code fixed. ‡: ours includes \
-         cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md).\n\n\
+         cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md). ◇: \
+         ET-AgentFormer attending within each scene of a batch (`…-et-sceneattn-…`; \
+         docs/training.md), not across the batch as the reference does, where the reference's cell \
+         has not finished.\n\n\
          | model | source | ETH | HOTEL | UNIV | ZARA1 | ZARA2 | AVG |\n|---|---|---|---|---|---|---|---|\n",
     );
     for row in &TABLE3_QUOTED {
@@ -69,7 +72,7 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, patience: Option<usize>
         md += &format!("| {} | ours / paper |", row.method);
         for (scene, (ade, fde)) in SCENES.iter().chain(["avg"].iter()).zip(row.values) {
             let ours = |m: &str| data.metric(backbone, scene, "et", m).map(|v| v.0);
-            let mark = if data.early_stopped(backbone, scene, "et") { "‡" } else { "" };
+            let mark = data.marks(backbone, scene, "et");
             md += &match (ours("ade"), ours("fde")) {
                 (Some(a), Some(f)) => format!(" {a:.2}/{f:.2}{mark} / {ade:.2}/{fde:.2} |"),
                 _ => format!(" — / {ade:.2}/{fde:.2} |"),
