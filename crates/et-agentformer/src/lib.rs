@@ -92,7 +92,7 @@ pub struct AgentformerConfig {
     /// **Not the reference** (false there): attend within each scene of a collated batch instead
     /// of across the whole batch (the official `agent_mask` is all zeros). Exactly the model run
     /// on each scene alone, so attention costs Σ (8·nᵢ)² instead of (8·Σ nᵢ)². A named, recorded
-    /// option for cells that could not afford the reference's cost (docs/training.md).
+    /// option for cells that could not afford the reference's cost (docs/table3.md).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub scene_attention: bool,
 }

@@ -378,6 +378,13 @@ impl TrainConfig {
         }
         if self.space == Space::Euclidean {
             crate::euclidean::recipe_of(&self)?;
+            if let Some(et_registry::BackboneConfig::Agentformer(sizes)) = &self.backbone
+                && sizes.scene_attention
+            {
+                return bad("scene_attention is an option of the ET bridge; the Euclidean AgentFormer sees one \
+                            scene at a time"
+                    .into());
+            }
         }
         match (self.space, self.baseline.as_str(), &self.agentformer) {
             (Space::Euclidean, "agentformer", _) => self.agentformer_run().validate(&self)?,
@@ -724,5 +731,21 @@ mod tests {
         let config = TrainConfig { batching: Some(Batching::Sequenced), ..TrainConfig::euclidean_stgcnn("eth") };
         let error = config.validated().expect_err("euclidean has its own recipe");
         assert!(error.to_string().contains("batching"), "{error}");
+    }
+
+    #[test]
+    fn scene_attention_is_refused_outside_the_et_bridge() {
+        let sizes = || {
+            Some(et_registry::BackboneConfig::Agentformer(et_registry::AgentformerConfig {
+                scene_attention: true,
+                ..Default::default()
+            }))
+        };
+        let et = TrainConfig { baseline: "agentformer".into(), backbone: sizes(), ..TrainConfig::default() };
+        et.validated().expect("the ET bridge's option");
+        let euclidean =
+            TrainConfig { backbone: sizes(), ..TrainConfig::euclidean("eth", "agentformer").expect("recipe") };
+        let error = euclidean.validated().expect_err("not the original's").to_string();
+        assert!(error.contains("scene_attention"), "{error}");
     }
 }

@@ -29,6 +29,7 @@ fn tiny(dropout: f64) -> et_registry::BackboneConfig {
         encoder_layers: 1,
         decoder_layers: 1,
         max_t_len: 20,
+        scene_attention: false,
     })
 }
 

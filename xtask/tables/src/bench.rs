@@ -39,6 +39,11 @@ pub struct Args {
     /// kernels); the files are then named `…-onednn`.
     #[arg(long)]
     onednn: bool,
+    /// Time ET-AgentFormer attending within each scene (the cells `agentformer-et-sceneattn-…`),
+    /// not across the batch; `--backbone agentformer --space et` only; the files are then named
+    /// `…-sceneattn`.
+    #[arg(long)]
+    scene_attention: bool,
     /// Where the table goes (`<out_dir>/bench/epochs-<dataset>.{md,json}`).
     #[arg(long, default_value = "results")]
     out_dir: PathBuf,
@@ -59,6 +64,17 @@ pub fn run(args: &Args) -> Result<()> {
         [space] => space,
         _ => anyhow::bail!("--space {:?}: bench one space at a time (et or euclidean)", args.space),
     };
+    if args.scene_attention && (args.backbone != ["agentformer"] || space != Space::Et) {
+        anyhow::bail!(
+            "--scene-attention is an option of ET-AgentFormer: use it with --backbone agentformer --space et"
+        );
+    }
+    let backbone_sizes = args.scene_attention.then(|| {
+        et_registry::BackboneConfig::Agentformer(et_registry::AgentformerConfig {
+            scene_attention: true,
+            ..Default::default()
+        })
+    });
     let mut rows = Vec::new();
     for backbone in &args.backbone {
         let reference = et_registry::entry(backbone)?.regime;
@@ -73,6 +89,7 @@ pub fn run(args: &Args) -> Result<()> {
                     dataset: args.dataset.clone(),
                     batching,
                     kmeans: Some(args.kmeans),
+                    backbone: backbone_sizes.clone(),
                     ..TrainConfig::default()
                 },
                 Space::Euclidean => TrainConfig::euclidean(&args.dataset, backbone)?,
@@ -88,6 +105,7 @@ pub fn run(args: &Args) -> Result<()> {
             let epoch = &record["history"][0];
             let row = json!({
                 "backbone": backbone, "space": space_name(space), "batching": batching,
+                "scene_attention": args.scene_attention,
                 "reference_regime": batching.is_none_or(|b| b == reference),
                 "init_seconds": record["init_seconds"], "train_seconds": epoch["train_seconds"],
                 "val_seconds": epoch["val_seconds"], "steps": epoch["steps"], "wall_seconds": wall,
@@ -113,8 +131,9 @@ pub fn run(args: &Args) -> Result<()> {
     for r in &rows {
         let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
         md += &format!(
-            "| {} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
+            "| {}{} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
             r["backbone"].as_str().unwrap_or(""),
+            if r["scene_attention"] == true { " (attention within each scene)" } else { "" },
             r["batching"].as_str().unwrap_or("original's"),
             if r["reference_regime"] == true { " (reference)" } else { "" },
             r["steps"],
@@ -139,6 +158,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if args.onednn {
         name += "-onednn";
+    }
+    if args.scene_attention {
+        name += "-sceneattn";
     }
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())

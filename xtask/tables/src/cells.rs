@@ -112,7 +112,7 @@ pub enum Variant {
     /// `-euclidean-etinput-`.
     EtInput,
     /// ET-AgentFormer attending within each scene of a collated batch, not across the batch
-    /// (`AgentformerConfig::scene_attention`; docs/training.md): `-et-sceneattn-`.
+    /// (`AgentformerConfig::scene_attention`; docs/table3.md): `-et-sceneattn-`.
     SceneAttention,
 }
 

@@ -215,7 +215,7 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
          mean of the five ETH/UCY scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
          scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
          docs/early-stopping.md), not the reference's 256 epochs. ◇: ET-AgentFormer attending within \
-         each scene of a batch (`…-et-sceneattn-…`; docs/training.md), not across the batch as the \
+         each scene of a batch (`…-et-sceneattn-…`; docs/table3.md), not across the batch as the \
          reference does, where the reference's cell has not finished. The Euclidean PECNet† is reported \
          by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
          destination nearest the truth, FDE = min over 20 destinations), as the paper's column is; \

@@ -56,7 +56,7 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, patience: Option<usize>
          are finished. † as in the paper: GitHub issues of the original code fixed. ‡: ours includes \
          cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md). ◇: \
          ET-AgentFormer attending within each scene of a batch (`…-et-sceneattn-…`; \
-         docs/training.md), not across the batch as the reference does, where the reference's cell \
+         docs/table3.md), not across the batch as the reference does, where the reference's cell \
          has not finished.\n\n\
          | model | source | ETH | HOTEL | UNIV | ZARA1 | ZARA2 | AVG |\n|---|---|---|---|---|---|---|---|\n",
     );
