@@ -14,6 +14,7 @@ use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean
 use crate::files::write_file_atomic;
 use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
 use crate::provenance::provenance;
+use crate::table5::{Patience, parse_patience};
 
 /// Options of `cargo xtask reproduce table2`.
 #[derive(clap::Args)]
@@ -28,8 +29,22 @@ pub struct Args {
     /// et, euclidean or both.
     #[arg(long, default_value = "both")]
     space: String,
+    /// The Euclidean cells' patience where it differs from `--patience` (`none` or P): the
+    /// originals train by their full recipes, the ET cells early-stopped.
+    #[arg(long, value_parser = parse_patience)]
+    euclidean_patience: Option<Patience>,
     #[command(flatten)]
     run: RunArgs,
+}
+
+impl Args {
+    /// The patience of the cells of `space`.
+    fn patience(&self, space: Space) -> Option<usize> {
+        match (space, self.euclidean_patience) {
+            (Space::Euclidean, Some(Patience(p))) => p,
+            _ => self.run.patience,
+        }
+    }
 }
 
 /// The backbones of the paper's Table 2, in its order.
@@ -53,7 +68,7 @@ pub fn run(args: &Args) -> Result<()> {
                         space,
                         dataset: dataset.clone(),
                         seed,
-                        patience: args.run.patience,
+                        patience: args.patience(space),
                         variant: Variant::Model,
                     });
                 }
@@ -61,7 +76,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let Some(write) = args.run.execute(&cells)? else { return Ok(()) };
-    report(&args.run.cells_dir(), &args.run.out_dir, write)
+    report(&args.run.cells_dir(), &args.run.out_dir, write, args)
 }
 
 /// Every finished cell of the given backbones on the given datasets, any seed, in name order; the
@@ -203,7 +218,8 @@ pub fn cells_table(finished: &[Value]) -> String {
     md + &format!("\nCPU time of the finished cells: {hours:.2} h (one thread each).\n")
 }
 
-fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
+/// The table from the finished cells; the missing ones are named as `args` would train them.
+fn report(cells_dir: &Path, out_dir: &Path, write: bool, args: &Args) -> Result<()> {
     let datasets: Vec<&str> = SCENES.iter().chain(&PIXEL_DATASETS).copied().collect();
     let finished = finished_cells(cells_dir, &TABLE2_BACKBONES, &datasets)?;
     let data = Finished::new(&finished);
@@ -233,9 +249,17 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool) -> Result<()> {
         );
         for row in rows {
             for (space, paper) in [(Space::Euclidean, row.euclidean), (Space::Et, row.et)] {
+                let cell = Cell {
+                    backbone: backbone.into(),
+                    space,
+                    dataset: row.scene.into(),
+                    seed: 0,
+                    patience: args.patience(space),
+                    variant: Variant::Model,
+                };
                 let space = space_name(space);
                 if row.scene != "avg" && data.metric(backbone, row.scene, space, "ade").is_none() {
-                    missing.push(format!("{backbone}-{space}-{}-s0", row.scene));
+                    missing.push(cell.name());
                 }
                 md += &table2_line(&data, backbone, row.scene, space, &paper, row.gain);
             }
@@ -303,6 +327,21 @@ fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn euclidean_cells_take_their_own_patience_where_one_is_given() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: Args,
+        }
+        let parse = |line: &[&str]| <Cli as clap::Parser>::try_parse_from(line).expect("parses").args;
+        let both = parse(&["table2", "--patience", "20"]);
+        assert_eq!((both.patience(Space::Et), both.patience(Space::Euclidean)), (Some(20), Some(20)));
+        let split = parse(&["table2", "--patience", "20", "--euclidean-patience", "none"]);
+        assert_eq!((split.patience(Space::Et), split.patience(Space::Euclidean)), (Some(20), None));
+        assert!(<Cli as clap::Parser>::try_parse_from(["table2", "--euclidean-patience", "0"]).is_err());
+    }
 
     #[test]
     fn the_ablation_cells_without_anchors_are_not_the_backbones_results() {

@@ -25,7 +25,7 @@ use crate::table2::cells_table;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Patience(pub Option<usize>);
 
-fn parse_patience(text: &str) -> Result<Patience, String> {
+pub(crate) fn parse_patience(text: &str) -> Result<Patience, String> {
     if text == "none" {
         return Ok(Patience(None));
     }
