@@ -13,7 +13,7 @@ use serde_json::{Value, json};
 
 use crate::cells::{check_backbones, parse_kmeans, parse_spaces, space_name};
 use crate::files::write_file_atomic;
-use crate::provenance::provenance;
+use crate::provenance::{elapsed_s, provenance};
 
 /// Options of `cargo xtask bench epochs`.
 #[derive(clap::Args)]
@@ -148,7 +148,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!("{md}");
     let dir = args.out_dir.join("bench");
     let value = json!({"rows": rows, "dataset": args.dataset, "space": space_name(space), "kmeans": args.kmeans, "onednn": args.onednn,
-        "provenance": provenance(0.0, json!({}))});
+        "provenance": provenance(elapsed_s(), json!({}))});
     let mut name = match args.kmeans {
         KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
         other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),

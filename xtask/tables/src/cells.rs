@@ -14,7 +14,7 @@ use et_train::{
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
-use crate::provenance::provenance;
+use crate::provenance::{invocation, provenance};
 
 /// Fitted ET states shared by every cell on the same split (git-ignored).
 pub const STATE_CACHE: &str = "runs/cache/et-state";
@@ -473,7 +473,7 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
     let options = RunOptions {
         device,
         progress: true,
-        provenance: provenance(0.0, json!({})),
+        provenance: invocation(),
         state_cache: Some(STATE_CACHE.into()),
         ..RunOptions::default()
     };
@@ -504,13 +504,7 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         protocol = trained.test_own_items(None, trained.config.seed)?;
     }
     let metrics = all.mean();
-    let history = record["history"].as_array().cloned().unwrap_or_default();
-    let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
-    let run_wall_s = |record: &Value| {
-        let history = record["history"].as_array().cloned().unwrap_or_default();
-        let seconds = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>();
-        seconds("train_seconds") + seconds("val_seconds") + record["init_seconds"].as_f64().unwrap_or(0.0)
-    };
+    let epochs_recorded = record["history"].as_array().map_or(0, Vec::len);
     let wall_s: f64 = runs.iter().map(|(_, _, record)| run_wall_s(record)).sum();
     let mut value = json!({
         "backbone": cell.backbone, "space": space_name(cell.space),
@@ -519,7 +513,7 @@ pub fn run_cell(cell: &Cell, cells_dir: &Path, epochs: Option<usize>, device: &s
         "patience": cell.patience, "stopped_early": summary.stopped_early,
         "ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
         "jade": metrics.jade, "jfde": metrics.jfde,
-        "train_seconds_per_epoch": seconds("train_seconds") / history.len().max(1) as f64,
+        "train_seconds_per_epoch": history_seconds(record, "train_seconds") / epochs_recorded.max(1) as f64,
         "wall_s": wall_s,
         "invocations": record["invocations"],
         "config": serde_json::to_value(config)?,
@@ -569,6 +563,18 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
     let mean = values.iter().sum::<f64>() / n;
     let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
     (mean, var.sqrt())
+}
+
+/// The sum of one per-epoch duration (`train_seconds`, `val_seconds`) over a run record's history.
+fn history_seconds(record: &Value, key: &str) -> f64 {
+    record["history"].as_array().map_or(0.0, |history| history.iter().filter_map(|h| h[key].as_f64()).sum())
+}
+
+/// A run's measured seconds: its initialisation, every epoch's training and validation.
+fn run_wall_s(record: &Value) -> f64 {
+    history_seconds(record, "train_seconds")
+        + history_seconds(record, "val_seconds")
+        + record["init_seconds"].as_f64().unwrap_or(0.0)
 }
 
 #[cfg(test)]

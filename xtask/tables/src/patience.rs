@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 
 use crate::cells::Cell;
 use crate::files::write_file_atomic;
-use crate::provenance::provenance;
+use crate::provenance::{elapsed_s, provenance};
 
 /// Options of `cargo xtask study patience`.
 #[derive(clap::Args)]
@@ -107,7 +107,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     println!("{md}");
     let studies = args.out_dir.join("studies");
-    let value = json!({"cells": rows, "provenance": provenance(0.0, json!({}))});
+    let value = json!({"cells": rows, "provenance": provenance(elapsed_s(), json!({}))});
     write_file_atomic(&studies.join("patience.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&studies.join("patience.md"), md.as_bytes())
 }

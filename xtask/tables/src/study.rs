@@ -16,7 +16,7 @@ use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
 use crate::files::write_file_atomic;
-use crate::provenance::provenance;
+use crate::provenance::{invocation, provenance};
 
 /// Options of `cargo xtask study epochs`.
 #[derive(clap::Args)]
@@ -77,7 +77,7 @@ pub fn run_epochs(args: &EpochsArgs) -> Result<()> {
     let options = RunOptions {
         keep_epochs: true,
         progress: true,
-        provenance: provenance(0.0, json!({})),
+        provenance: invocation(),
         state_cache: Some(crate::cells::STATE_CACHE.into()),
         ..RunOptions::default()
     };
@@ -206,7 +206,7 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
     eprintln!("{name}: training {} epochs in {} (resumes if interrupted)", config.num_epochs, dir.display());
     let options = RunOptions {
         progress: true,
-        provenance: provenance(0.0, json!({})),
+        provenance: invocation(),
         state_cache: Some(crate::cells::STATE_CACHE.into()),
         ..RunOptions::default()
     };

@@ -13,14 +13,15 @@ use serde_json::{Value, json};
 use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
 use crate::files::write_file_atomic;
 use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
-use crate::provenance::provenance;
+use crate::provenance::{elapsed_s, provenance};
 use crate::table5::{Patience, parse_patience};
 
 /// Options of `cargo xtask reproduce table2`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Backbones to train, comma-separated (stgcnn, sgcn, pecnet, agentformer).
-    #[arg(long, value_delimiter = ',', default_value = "stgcnn")]
+    /// Backbones to train, comma-separated (default: Table 2's four, stgcnn, sgcn, pecnet and
+    /// agentformer; the report shows every one).
+    #[arg(long, value_delimiter = ',', default_value = "stgcnn,sgcn,pecnet,agentformer")]
     backbone: Vec<String>,
     /// Datasets, comma-separated (the report always shows all seven: eth, hotel, univ, zara1,
     /// zara2, sdd, gcs).
@@ -283,7 +284,7 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
     if !write {
         return Ok(());
     }
-    let value = json!({"cells": finished, "missing": missing, "provenance": provenance(0.0, json!({}))});
+    let value = json!({"cells": finished, "missing": missing, "provenance": provenance(elapsed_s(), json!({}))});
     write_file_atomic(&path.with_extension("json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&path.with_extension("md"), md.as_bytes())
 }

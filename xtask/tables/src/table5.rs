@@ -18,7 +18,7 @@ use serde_json::{Value, json};
 use crate::cells::{Cell, Variant, check_backbones, check_datasets, mean_std, space_name};
 use crate::files::write_file_atomic;
 use crate::paper::{self, AblationRow, SCENES, tolerance};
-use crate::provenance::provenance;
+use crate::provenance::{command_line, provenance};
 use crate::table2::cells_table;
 
 /// A patience for the Euclidean cells: `none` (the full recipe) or a positive integer.
@@ -469,7 +469,7 @@ pub fn build(args: &AblationArgs) -> Result<(String, Value)> {
          Diff = All − NL. All and NL come from one test pass of each cell's selected checkpoint \
          (Euclidean sampling seeded with the cell's training seed, as its own test). AVG = mean of \
          the five scenes. No training. docs/ablations.md.\n\n",
-        provenance(0.0, json!({}))["command"].as_str().unwrap_or("")
+        command_line()
     );
     if !sgcn {
         md += &format!(

@@ -14,7 +14,7 @@ use serde_json::{Value, json};
 
 use crate::cells::space_name;
 use crate::paper;
-use crate::provenance::provenance;
+use crate::provenance::{command_line, provenance};
 use crate::table5::{AblationArgs, Grid, ade_fde, finish, grid_markdown, paper_reference, report_tail, table_rows};
 
 /// Options of `cargo xtask reproduce table6`.
@@ -145,7 +145,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
          test's draw) and draws the noise from a generator of its own (xoshiro256++ seeded with \
          the noise seed, the same standard normals scaled by each σ): the ± is the noise draw's \
          alone. AVG = mean of the five scenes, per noise seed. No training. docs/ablations.md.\n\n",
-        provenance(0.0, json!({}))["command"].as_str().unwrap_or(""),
+        command_line(),
         sigmas.iter().map(|s| label(*s)).collect::<Vec<_>>().join(", "),
         seeds.join(", "),
         label(*sigmas.last().expect("a σ")),
