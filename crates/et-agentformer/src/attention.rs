@@ -12,6 +12,10 @@
 //! ET bridge), and keys of batch 1 broadcast over it, so one memory serves all samples. For
 //! incremental decoding the keys can be computed once ([`AgentAwareAttention::keys`]) and grown
 //! step by step ([`AgentAwareAttention::step`]).
+//!
+//! With a [`ScenePacking`] (the ET bridge's `scene_attention`), each scene of a collated batch
+//! attends only within itself: the projections still run on the whole batch at once, and only
+//! the attention proper runs on groups of scenes packed side by side along the batch axis.
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -118,7 +122,7 @@ impl AgentAwareAttention {
             q_self,
             k_self: keys.k_self.shallow_clone(),
         };
-        self.output(&self.attend(&heads, agents, train).0)
+        self.output(&self.attend(&heads, agents, None, train).0)
     }
 
     /// One incremental step of the decoder's block-causal self-attention (KV caching): the new
@@ -146,8 +150,7 @@ impl AgentAwareAttention {
 
     /// `(B, H, Lq, d)` → `out_proj` of the heads concatenated, `(B, Lq, D)`.
     fn output(&self, heads: &Tensor) -> Tensor {
-        let size = heads.size();
-        self.out_proj.forward(&heads.transpose(1, 2).reshape([size[0], size[2], size[1] * size[3]]))
+        self.out_proj.forward(&merge_heads(heads))
     }
 
     /// Self-attention (`memory = None`: q, k, v, q_self, k_self all from `query`, as the official
@@ -193,33 +196,71 @@ impl AgentAwareAttention {
         let q_self = Self::project(query, &self.in_proj_weight_self, &self.in_proj_bias_self, 0, dim);
         let k_self = Self::project(key, &self.in_proj_weight_self, &self.in_proj_bias_self, dim, dim);
         let scaling = (head_dim as f64).powf(-0.5);
-        let heads = Heads {
-            q: self.split(&(q * scaling)),
-            k: self.split(&k),
-            v: self.split(&v),
-            q_self: self.split(&(q_self * scaling)),
-            k_self: self.split(&k_self),
+        let (q, q_self) = (q * scaling, q_self * scaling);
+        let Some(scenes) = pass.scenes.clone() else {
+            let heads = Heads {
+                q: self.split(&q),
+                k: self.split(&k),
+                v: self.split(&v),
+                q_self: self.split(&q_self),
+                k_self: self.split(&k_self),
+            };
+            let (out, weights) = self.attend_grid(&heads, agents, causal, pass.train);
+            if let Some(weights) = weights {
+                pass.record(|| format!("{name}.out1"), || weights.mean_dim(1, false, Kind::Float));
+            }
+            return self.output(&out);
         };
-        let out = if causal {
-            let blocks: Vec<Tensor> = (0..tokens / agents)
-                .map(|t| self.attend(&heads.causal_block(t, agents), agents, pass.train).0)
-                .collect();
-            Tensor::cat(&blocks, 2)
-        } else {
-            let (out, weights) = self.attend(&heads, agents, pass.train);
-            pass.record(|| format!("{name}.out1"), || weights.mean_dim(1, false, Kind::Float));
-            out
-        };
-        self.output(&out)
+        // Within each scene: the attention proper on each group of packed scenes.
+        let (query_steps, key_steps) = (tokens / agents, key.size()[1] / agents);
+        let [q, q_self] = [q, q_self].map(|x| scenes.pack(&x, query_steps));
+        let [k, v, k_self] = [k, v, k_self].map(|x| scenes.pack(&x, key_steps));
+        let parts: Vec<Tensor> = (0..scenes.groups.len())
+            .map(|g| {
+                let heads = Heads {
+                    q: self.split(&q[g]),
+                    k: self.split(&k[g]),
+                    v: self.split(&v[g]),
+                    q_self: self.split(&q_self[g]),
+                    k_self: self.split(&k_self[g]),
+                };
+                let group = &scenes.groups[g];
+                let mut hidden = scenes.padding_mask(group, key_steps);
+                if causal {
+                    // One call with the later steps masked: on packed scenes the logits are few
+                    // and the calls' overhead dominates, unlike the whole batch's blocks.
+                    let later = causal_mask(query_steps, group.widest, scenes.device);
+                    hidden = Some(hidden.map_or(later.shallow_clone(), |padding| padding.logical_or(&later)));
+                }
+                merge_heads(&self.attend(&heads, group.widest, hidden.as_ref(), pass.train).0)
+            })
+            .collect();
+        self.out_proj.forward(&scenes.unpack(&parts, query_steps))
     }
 
-    /// Agent-aware attention of every query of `heads` on every key: the output before
-    /// `out_proj`, and the attention weights (after dropout).
+    /// [`attend`](Self::attend) on the whole batch's `(T, N)` grid, block-causal or not; the
+    /// weights only when not causal.
     ///
     /// # Shapes
-    /// `heads`: queries `(B, H, Tq·N, d)`, keys and values `(B or 1, H, Tk·N, d)` →
-    /// `(B, H, Tq·N, d)`, `(B, H, Tq·N, Tk·N)`.
-    fn attend(&self, heads: &Heads, agents: i64, train: bool) -> (Tensor, Tensor) {
+    /// As [`attend`](Self::attend), `Tq = Tk` when causal.
+    fn attend_grid(&self, heads: &Heads, agents: i64, causal: bool, train: bool) -> (Tensor, Option<Tensor>) {
+        if !causal {
+            let (out, weights) = self.attend(heads, agents, None, train);
+            return (out, Some(weights));
+        }
+        let blocks: Vec<Tensor> = (0..heads.q.size()[2] / agents)
+            .map(|t| self.attend(&heads.causal_block(t, agents), agents, None, train).0)
+            .collect();
+        (Tensor::cat(&blocks, 2), None)
+    }
+
+    /// Agent-aware attention of every query of `heads` on every key not marked in `hidden`:
+    /// the output before `out_proj`, and the attention weights (after dropout).
+    ///
+    /// # Shapes
+    /// `heads`: queries `(B, H, Tq·N, d)`, keys and values `(B or 1, H, Tk·N, d)`, `hidden`
+    /// broadcasting to `(B, H, Tq·N, Tk·N)` → `(B, H, Tq·N, d)`, `(B, H, Tq·N, Tk·N)`.
+    fn attend(&self, heads: &Heads, agents: i64, hidden: Option<&Tensor>, train: bool) -> (Tensor, Tensor) {
         let size = heads.q.size();
         let (b, h, lq, head_dim, lk) = (size[0], size[1], size[2], size[3], heads.k.size()[2]);
         let (tq, tk) = (lq / agents, lk / agents);
@@ -232,11 +273,161 @@ impl AgentAwareAttention {
         // so no logits-sized copy is made in the forward pass.
         let logits = others.view([b, h, tq, agents, tk, agents]);
         logits.diagonal(0, 3, 5).copy_(&own.permute([0, 1, 3, 4, 2]));
-        let probs = logits.view([b, h, lq, lk]).softmax(-1, Kind::Float);
+        let logits = logits.view([b, h, lq, lk]);
+        // Every scene has a real agent at step 0, so no query loses all its keys (no 0/0 in
+        // the softmax).
+        let logits = match hidden {
+            Some(hidden) => logits.masked_fill(hidden, f64::NEG_INFINITY),
+            None => logits,
+        };
+        let probs = logits.softmax(-1, Kind::Float);
         let (weights, scale) = drop_unscaled(&probs, self.dropout, train);
         // Dropout's 1/(1 − p) applied to the (B, H, Lq, d) output instead of the weights.
         let out = weights.matmul(&heads.v);
         (if scale == 1.0 { out } else { out * scale }, weights)
+    }
+}
+
+/// True where a query of step t meets a key of a later step, on a `(steps, agents)` grid.
+///
+/// # Shapes
+/// → `(1, 1, steps·agents, steps·agents)`, boolean.
+fn causal_mask(steps: i64, agents: i64, device: tch::Device) -> Tensor {
+    let step = Tensor::arange(steps, (Kind::Int64, device)).repeat_interleave_self_int(agents, 0, None);
+    step.unsqueeze(0).gt_tensor(&step.unsqueeze(1)).view([1, 1, steps * agents, steps * agents])
+}
+
+/// `(B, H, L, d)` → the heads concatenated, `(B, L, H·d)`.
+fn merge_heads(heads: &Tensor) -> Tensor {
+    let size = heads.size();
+    heads.transpose(1, 2).reshape([size[0], size[2], size[1] * size[3]])
+}
+
+/// The scenes of a collated batch packed side by side for attention within each scene.
+///
+/// Scenes go into groups by size (1, 2, 3–4, 5–8, …: each power-of-two bucket), and on a group's
+/// packed grid `(S, T, W)` scene `s` holds its `nₛ` agents in the first slots and repeats its
+/// last agent in the other `W − nₛ` (W = the group's widest scene), whose keys are masked out.
+/// Every scene of a group has more than W/2 agents, so padding at most doubles its tokens and
+/// quadruples its logits, however unequal the batch's scenes are (one pack of all scenes would
+/// cost S·(8·W)² logits, more than the reference's (8·Σnᵢ)² when one scene is large).
+///
+/// Packing gathers tokens from the batch's `(1, T·N, D)` grid and unpacking gathers the real
+/// slots back, so a padded slot gets no gradient: its key has zero weight and its query's output
+/// is dropped.
+#[derive(Debug)]
+pub(crate) struct ScenePacking {
+    groups: Vec<SceneGroup>,
+    /// N, the batch's agents.
+    agents: i64,
+    device: tch::Device,
+}
+
+/// Scenes packed together: where each starts in the batch, its agents, and W.
+#[derive(Debug)]
+pub(crate) struct SceneGroup {
+    firsts: Vec<i64>,
+    sizes: Vec<i64>,
+    widest: i64,
+}
+
+impl ScenePacking {
+    /// The packing of scenes of `sizes` agents (empty scenes are skipped); `None` when fewer
+    /// than two scenes have agents, where attention over the whole batch is already within the
+    /// scene.
+    pub(crate) fn new(sizes: &[i64], device: tch::Device) -> Option<Self> {
+        let mut by_bucket = std::collections::BTreeMap::<u64, SceneGroup>::new();
+        let (mut first, mut scenes) = (0, 0);
+        for &size in sizes {
+            if size > 0 {
+                let group = by_bucket.entry((size as u64).next_power_of_two()).or_insert(SceneGroup {
+                    firsts: Vec::new(),
+                    sizes: Vec::new(),
+                    widest: 0,
+                });
+                group.firsts.push(first);
+                group.sizes.push(size);
+                group.widest = group.widest.max(size);
+                scenes += 1;
+            }
+            first += size.max(0);
+        }
+        (scenes >= 2).then(|| Self { groups: by_bucket.into_values().collect(), agents: first, device })
+    }
+
+    /// For each slot of every group's packed grid `(S, steps, W)`, group after group, its token
+    /// in the batch's `(steps, N)` grid.
+    fn gather_index(&self, steps: i64) -> Vec<i64> {
+        let mut index = Vec::new();
+        for group in &self.groups {
+            for (&first, &size) in group.firsts.iter().zip(&group.sizes) {
+                for t in 0..steps {
+                    index.extend((0..group.widest).map(|slot| t * self.agents + first + slot.min(size - 1)));
+                }
+            }
+        }
+        index
+    }
+
+    /// For each token of the batch's `(steps, N)` grid, its slot in the groups' packed grids laid
+    /// end to end.
+    fn scatter_index(&self, steps: i64) -> Vec<i64> {
+        let mut index = vec![0; (steps * self.agents) as usize];
+        let mut packed = 0;
+        for group in &self.groups {
+            for (&first, &size) in group.firsts.iter().zip(&group.sizes) {
+                for t in 0..steps {
+                    for slot in 0..size {
+                        index[(t * self.agents + first + slot) as usize] = packed + t * group.widest + slot;
+                    }
+                }
+                packed += steps * group.widest;
+            }
+        }
+        index
+    }
+
+    /// True at the padded keys of `group`'s packed grid; `None` when none of its scenes is padded.
+    ///
+    /// # Shapes
+    /// → `(S, 1, 1, steps·W)`, boolean.
+    fn padding_mask(&self, group: &SceneGroup, steps: i64) -> Option<Tensor> {
+        if group.sizes.iter().all(|&size| size == group.widest) {
+            return None;
+        }
+        let padded: Vec<bool> = group
+            .sizes
+            .iter()
+            .flat_map(|&size| (0..steps).flat_map(move |_| (0..group.widest).map(move |slot| slot >= size)))
+            .collect();
+        let scenes = group.sizes.len() as i64;
+        Some(Tensor::from_slice(&padded).to_device(self.device).view([scenes, 1, 1, steps * group.widest]))
+    }
+
+    /// One tensor per group.
+    ///
+    /// # Shapes
+    /// `(1, steps·N, D)` → each `(S, steps·W, D)`.
+    fn pack(&self, x: &Tensor, steps: i64) -> Vec<Tensor> {
+        let dim = x.size()[2];
+        let packed = x.index_select(1, &Tensor::from_slice(&self.gather_index(steps)).to_device(self.device));
+        let mut start = 0;
+        self.groups
+            .iter()
+            .map(|group| {
+                let (scenes, len) = (group.sizes.len() as i64, steps * group.widest);
+                let part = packed.narrow(1, start, scenes * len).view([scenes, len, dim]);
+                start += scenes * len;
+                part
+            })
+            .collect()
+    }
+
+    /// # Shapes
+    /// each `(S, steps·W, D)` → `(1, steps·N, D)`.
+    fn unpack(&self, parts: &[Tensor], steps: i64) -> Tensor {
+        let flat: Vec<Tensor> = parts.iter().map(|part| part.reshape([1, -1, part.size()[2]])).collect();
+        Tensor::cat(&flat, 1).index_select(1, &Tensor::from_slice(&self.scatter_index(steps)).to_device(self.device))
     }
 }
 
@@ -270,5 +461,36 @@ impl Heads {
             q_self: query(&self.q_self),
             k_self: keys(&self.k_self),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn scenes_are_grouped_by_power_of_two_size_and_unpacking_undoes_packing() {
+        let packing = ScenePacking::new(&[1, 5, 0, 2, 3, 8, 4], Device::Cpu).expect("several scenes");
+        let groups: Vec<(Vec<i64>, Vec<i64>, i64)> =
+            packing.groups.iter().map(|g| (g.firsts.clone(), g.sizes.clone(), g.widest)).collect();
+        let expected = [(vec![0], vec![1], 1), (vec![6], vec![2], 2), (vec![8, 19], vec![3, 4], 4), (vec![1, 11], vec![5, 8], 8)];
+        assert_eq!(groups, expected.to_vec());
+        assert_eq!(packing.agents, 23);
+        let steps = 3;
+        let x = Tensor::randn([1, steps * 23, 4], (Kind::Float, Device::Cpu));
+        let parts = packing.pack(&x, steps);
+        let shapes: Vec<Vec<i64>> = parts.iter().map(Tensor::size).collect();
+        assert_eq!(shapes, [vec![1, 3, 4], vec![1, 6, 4], vec![2, 12, 4], vec![2, 24, 4]]);
+        // Scene 4 (3 agents, first at 8) in the third group: step 1, slot 2 is agent 10; slot 3 repeats it.
+        let token = |t: i64, agent: i64| x.select(1, t * 23 + agent);
+        assert!(parts[2].get(0).select(0, 4 + 2).equal(&token(1, 10).squeeze()));
+        assert!(parts[2].get(0).select(0, 4 + 3).equal(&token(1, 10).squeeze()));
+        assert!(packing.unpack(&parts, steps).equal(&x));
+        let mask = packing.padding_mask(&packing.groups[2], steps).expect("padded");
+        assert_eq!(mask.size(), [2, 1, 1, 12]);
+        assert_eq!(mask.sum(Kind::Int64).int64_value(&[]), 3, "one padded slot of scene 4 per step");
+        assert!(packing.padding_mask(&packing.groups[0], steps).is_none());
+        assert!(ScenePacking::new(&[0, 4, 0], Device::Cpu).is_none(), "one scene needs no packing");
     }
 }

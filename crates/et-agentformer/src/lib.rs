@@ -69,6 +69,7 @@ use et_backbone::{Backbone, EtInput};
 use tch::{Tensor, nn};
 
 pub use euclidean::{Dlow as EuclideanDlow, EuclideanConfig, Vae as EuclideanVae};
+use attention::ScenePacking;
 use transformer::{ContextEncoder, FutureDecoder};
 
 /// The bridge's sizes: `agentformer_pre.yml` as EigenTrajectory overrides it (reference §3.5).
@@ -90,8 +91,10 @@ pub struct AgentformerConfig {
     /// Rows of the sinusoidal PE table, `max_t_len` (200); at least k + 2.
     pub max_t_len: i64,
     /// **Not the reference** (false there): attend within each scene of a collated batch instead
-    /// of across the whole batch (the official `agent_mask` is all zeros). Exactly the model run
-    /// on each scene alone, so attention costs Σ (8·nᵢ)² instead of (8·Σ nᵢ)². A named, recorded
+    /// of across the whole batch (the official `agent_mask` is all zeros). The model run on each
+    /// scene alone (to rounding): every layer but attention acts per token and runs on the whole
+    /// batch; attention runs on groups of similar-sized scenes packed side by side, costing at
+    /// most 4·Σ (8·nᵢ)² logits instead of (8·Σ nᵢ)² (`attention::ScenePacking`). A named, recorded
     /// option for cells that could not afford the reference's cost (docs/table3.md).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub scene_attention: bool,
@@ -156,12 +159,15 @@ pub(crate) struct Pass {
     records: Option<Vec<(String, Tensor)>>,
     /// Appended to recorded names (the decoder's `@<call>`).
     pub(crate) suffix: String,
+    /// Attention within each of these scenes (`scene_attention`); across the whole batch when
+    /// `None`.
+    pub(crate) scenes: Option<std::rc::Rc<ScenePacking>>,
 }
 
 impl Pass {
     /// A pass that records nothing.
     pub(crate) fn untraced(train: bool) -> Self {
-        Self { train, records: None, suffix: String::new() }
+        Self { train, records: None, suffix: String::new(), scenes: None }
     }
 
     /// Records `hook.bb.<name><suffix>`; the closures run only when tracing.
@@ -218,7 +224,7 @@ impl EtAgentformer {
     /// # Shapes
     /// `input.x`: `(k + 2, N)` → tensors as listed in the fixture's README.
     pub fn forward_traced(&self, input: &EtInput) -> et_backbone::Result<Vec<(String, Tensor)>> {
-        let mut pass = Pass { train: false, records: Some(Vec::new()), suffix: String::new() };
+        let mut pass = Pass { records: Some(Vec::new()), ..Pass::untraced(false) };
         // The output itself is recorded as hook.post_out.
         let _output = tch::no_grad(|| self.run(input, self.k, &mut pass))?;
         Ok(pass.records.unwrap_or_default())
@@ -298,20 +304,14 @@ impl Backbone for EtAgentformer {
     }
 
     /// Ignores the scene sizes, as the official bridge, which attends across the scenes of a
-    /// batch; with [`AgentformerConfig::scene_attention`], runs each scene on its own.
+    /// batch; with [`AgentformerConfig::scene_attention`], attends within each scene (the model
+    /// run on each scene alone; every other layer acts per token).
     fn forward(&self, input: &EtInput, train: bool) -> et_backbone::Result<Tensor> {
         let mut pass = Pass::untraced(train);
-        if !self.scene_attention || input.scene_sizes.len() < 2 {
-            return self.run(input, self.k, &mut pass);
+        if self.scene_attention {
+            input.check_scene_sizes(self.name())?;
+            pass.scenes = ScenePacking::new(&input.scene_sizes, input.x.device()).map(std::rc::Rc::new);
         }
-        input.check_scene_sizes(self.name())?;
-        let mut start = 0;
-        let mut outputs = Vec::with_capacity(input.scene_sizes.len());
-        for &size in input.scene_sizes.iter().filter(|&&size| size > 0) {
-            let scene = EtInput { x: input.x.narrow(1, start, size), prepared: Vec::new(), scene_sizes: vec![size] };
-            outputs.push(self.run(&scene, self.k, &mut pass)?);
-            start += size;
-        }
-        Ok(Tensor::cat(&outputs, 1))
+        self.run(input, self.k, &mut pass)
     }
 }

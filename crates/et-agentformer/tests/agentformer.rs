@@ -172,13 +172,19 @@ fn configs_default_to_the_reference_and_reject_bad_sizes() {
     assert_eq!(model.forward(&batch, true).expect("forward").size(), [4, 2, 3]);
 }
 
-#[test]
-fn scene_attention_is_each_scene_run_alone() {
-    let (vars, reference) = model();
+/// A `scene_attention` model with the parameters of `vars`.
+fn scenewise_copy(vars: &VarStore) -> (VarStore, EtAgentformer) {
     let mut scene_vars = VarStore::new(Device::Cpu);
     let config = AgentformerConfig { scene_attention: true, ..AgentformerConfig::default() };
     let scenewise = EtAgentformer::new(&scene_vars.root(), 6, 20, &config);
-    scene_vars.copy(&vars).expect("the same parameters");
+    scene_vars.copy(vars).expect("the same parameters");
+    (scene_vars, scenewise)
+}
+
+#[test]
+fn scene_attention_is_each_scene_run_alone() {
+    let (vars, reference) = model();
+    let (_scene_vars, scenewise) = scenewise_copy(&vars);
     let x = Tensor::randn([8, 7], (Kind::Float, Device::Cpu));
     let out = scenewise.forward(&input(&scenewise, x.shallow_clone(), vec![3, 0, 4]), false).expect("scenewise");
     let alone: Vec<Tensor> = [(0, 3), (3, 4)]
@@ -189,4 +195,38 @@ fn scene_attention_is_each_scene_run_alone() {
     let across = reference.forward(&input(&reference, x.shallow_clone(), vec![3, 0, 4]), false).expect("reference");
     assert!(max_diff(&out, &across) > 1e-6, "the reference attends across scenes");
     assert!(scenewise.forward(&input(&scenewise, x.shallow_clone(), vec![3, 3]), false).is_err(), "sizes sum to 6 ≠ 7");
+}
+
+/// Scenes of unequal sizes are packed in groups and padded to each group's widest inside the
+/// attention: the padded slots must change neither the output nor any parameter's gradient.
+#[test]
+fn scene_attention_on_padded_scenes_has_each_scene_s_output_and_gradients() {
+    let (vars, reference) = model();
+    let (scene_vars, scenewise) = scenewise_copy(&vars);
+    // Groups by size: {1}, {2}, {3} and {5, 7}, the 5 padded to 7.
+    let (sizes, n) = (vec![1, 5, 0, 2, 3, 7], 18);
+    let x = Tensor::randn([8, n], (Kind::Float, Device::Cpu));
+    let weights = Tensor::randn([6, n, 20], (Kind::Float, Device::Cpu));
+    let out = scenewise.forward(&input(&scenewise, x.shallow_clone(), sizes), false).expect("scenewise");
+    (&out * &weights).sum(Kind::Float).backward();
+    let alone: Vec<Tensor> = [(0, 1), (1, 5), (6, 2), (8, 3), (11, 7)]
+        .into_iter()
+        .map(|(start, n)| reference.forward(&input(&reference, x.narrow(1, start, n), vec![n]), false).expect("alone"))
+        .collect();
+    let alone = Tensor::cat(&alone, 1);
+    (&alone * &weights).sum(Kind::Float).backward();
+    assert!(max_diff(&out, &alone) < 1e-5, "outputs differ by {}", max_diff(&out, &alone));
+    let reference_grads = vars.variables();
+    let mut compared = 0;
+    for (name, parameter) in scene_vars.variables() {
+        let (got, expected) = (parameter.grad(), reference_grads[&name].grad());
+        if !expected.defined() {
+            assert!(!got.defined(), "{name} has a gradient only when packed");
+            continue;
+        }
+        let scale = expected.abs().max().double_value(&[]).max(1e-3);
+        assert!(max_diff(&got, &expected) / scale < 1e-4, "{name}: gradients differ by {}", max_diff(&got, &expected));
+        compared += 1;
+    }
+    assert!(compared > 50, "only {compared} parameters have gradients");
 }
