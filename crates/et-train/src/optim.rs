@@ -80,16 +80,24 @@ impl Optimizer for Sgd {
     }
 }
 
+/// PyTorch's β₁, β₂ and ε with one step's scalars.
+fn adam_constants(step_size: f64, bias2_sqrt: f64, decay: f64) -> fused::AdamConstants {
+    fused::AdamConstants { beta1: BETA1, beta2: BETA2, eps: EPS, step_size, bias2_sqrt, decay }
+}
+
 /// One parameter's Adam update, in place, with PyTorch's single-tensor arithmetic:
-/// `m ← m + (1 − β₁)(g − m)` (its `lerp_`), `v ← β₂·v + (1 − β₂)·g²`,
-/// `θ ← θ − step_size · m / (√v / bias2_sqrt + ε)`.
+/// `θ ← decay · θ` (AdamW's `mul_`), `m ← m + (1 − β₁)(g − m)` (its `lerp_`),
+/// `v ← β₂·v + (1 − β₂)·g²`, `θ ← θ − step_size · m / (√v / bias2_sqrt + ε)`.
 ///
 /// The update is memory-bound: on contiguous CPU tensors of one float kind it is a single fused
 /// pass over θ, m, v and g ([`fused`]); otherwise (CUDA, mixed kinds) libtorch's in-place ops.
-fn adam_update(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, step_size: f64, bias2_sqrt: f64) {
-    let constants = fused::AdamConstants { beta1: BETA1, beta2: BETA2, eps: EPS, step_size, bias2_sqrt };
-    if fused::adam(p, m, v, g, &constants) {
+fn adam_update(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, constants: &fused::AdamConstants) {
+    if fused::adam(p, m, v, g, constants) {
         return;
+    }
+    let fused::AdamConstants { step_size, bias2_sqrt, decay, .. } = *constants;
+    if decay != 1.0 {
+        let _ = p.g_mul_scalar_(decay);
     }
     let _ = m.lerp_(g, 1.0 - BETA1);
     let _ = v.g_mul_scalar_(BETA2).addcmul_(g, &(g * (1.0 - BETA2)));
@@ -143,10 +151,7 @@ impl Optimizer for AdamW {
                 if !g.defined() {
                     continue;
                 }
-                if self.weight_decay != 0.0 {
-                    let _ = p.g_mul_scalar_(1.0 - lr * self.weight_decay);
-                }
-                adam_update(p, m, v, &g, lr / bias1, bias2_sqrt);
+                adam_update(p, m, v, &g, &adam_constants(lr / bias1, bias2_sqrt, 1.0 - lr * self.weight_decay));
             }
         });
     }
@@ -233,7 +238,7 @@ impl Optimizer for Adam {
                     continue;
                 }
                 let g = if weight_decay != 0.0 { g + &*p * weight_decay } else { g };
-                adam_update(p, m, v, &g, lr / bias1, bias2_sqrt);
+                adam_update(p, m, v, &g, &adam_constants(lr / bias1, bias2_sqrt, 1.0));
             }
         });
     }

@@ -19,6 +19,9 @@ pub(super) struct AdamConstants {
     pub(super) step_size: f64,
     /// `√(1 − β₂ᵗ)`.
     pub(super) bias2_sqrt: f64,
+    /// AdamW's decoupled weight decay, `1 − lr · weight_decay`, applied to θ before the update
+    /// (1 for Adam).
+    pub(super) decay: f64,
 }
 
 /// The float element types the kernels run on.
@@ -118,14 +121,14 @@ fn adam_typed<T: Real>(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tenso
     let (p, m, v, g) =
         unsafe { (elements_mut::<T>(p, n), elements_mut::<T>(m, n), elements_mut::<T>(v, n), elements::<T>(g, n)) };
     let (one_minus_beta1, beta2, one_minus_beta2) = (T::of(1.0 - c.beta1), T::of(c.beta2), T::of(1.0 - c.beta2));
-    let (bias2_sqrt, eps, step_size) = (T::of(c.bias2_sqrt), T::of(c.eps), T::of(c.step_size));
+    let (bias2_sqrt, eps, step_size, decay) = (T::of(c.bias2_sqrt), T::of(c.eps), T::of(c.step_size), T::of(c.decay));
     for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g.iter()) {
         *m = *m + one_minus_beta1 * (g - *m);
-        // ATen's association: `lerp_` for m, `mul_` then `addcmul_` (value · t₁ · t₂) for v, and
-        // `addcdiv_` (value · t₁ / t₂) for θ.
+        // ATen's association: `mul_` for the decay, `lerp_` for m, `mul_` then `addcmul_`
+        // (value · t₁ · t₂) for v, and `addcdiv_` (value · t₁ / t₂) for θ. A decay of 1 is exact.
         *v = beta2 * *v + one_minus_beta2 * g * g;
         let denom = v.sqrt().div(bias2_sqrt) + eps;
-        *p = *p - step_size * m.div(denom);
+        *p = *p * decay - step_size * m.div(denom);
     }
     true
 }
@@ -170,10 +173,17 @@ mod tests {
             let normal = || Tensor::randn([1031], (kind, Device::Cpu));
             let (mut p, mut m, g) = (normal(), normal(), normal());
             let mut v = Tensor::rand([1031], (kind, Device::Cpu));
-            let c = AdamConstants { beta1: 0.9, beta2: 0.999, eps: 1e-8, step_size: 0.01 / 0.19, bias2_sqrt: 0.0447 };
+            let c = AdamConstants {
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                step_size: 0.01 / 0.19,
+                bias2_sqrt: 0.0447,
+                decay: 1.0 - 0.01 * 1e-2,
+            };
             let expected_m = &m + (&g - &m) * (1.0 - c.beta1);
             let expected_v = &v * c.beta2 + &g * &g * (1.0 - c.beta2);
-            let expected_p = &p - &expected_m / (expected_v.sqrt() / c.bias2_sqrt + c.eps) * c.step_size;
+            let expected_p = &p * c.decay - &expected_m / (expected_v.sqrt() / c.bias2_sqrt + c.eps) * c.step_size;
             assert!(adam(&mut p, &mut m, &mut v, &g, &c));
             let tolerance = if kind == Kind::Float { 1e-5 } else { 1e-12 };
             for (got, want) in [(&p, &expected_p), (&m, &expected_m), (&v, &expected_v)] {
@@ -185,7 +195,7 @@ mod tests {
 
     #[test]
     fn fused_kernels_refuse_what_they_cannot_read() {
-        let c = AdamConstants { beta1: 0.9, beta2: 0.999, eps: 1e-8, step_size: 0.1, bias2_sqrt: 0.1 };
+        let c = AdamConstants { beta1: 0.9, beta2: 0.999, eps: 1e-8, step_size: 0.1, bias2_sqrt: 0.1, decay: 1.0 };
         let mut p = Tensor::ones([4, 3], (Kind::Float, Device::Cpu));
         let mut strided = Tensor::ones([3, 4], (Kind::Float, Device::Cpu)).tr();
         let mut double = Tensor::ones([4, 3], (Kind::Double, Device::Cpu));
