@@ -13,7 +13,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use et_anchors::AnchorParams;
 use et_train::{CacheOutcome, RunOptions, StateCache, TrainConfig, et_state_from_json, load_trained, train};
@@ -22,8 +22,21 @@ use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use serde_json::{Map, Value, json};
 
-/// A single case taking longer than this is a failure. Generous: the machine may be busy.
+/// A single case using more CPU time than this is a failure (a mutated input must not make the
+/// code hang or churn).
 const CASE_LIMIT: Duration = Duration::from_secs(20);
+
+/// CPU time used by the calling thread. Cases are bounded by it rather than by wall-clock time,
+/// which grows with whatever else the machine runs (a case once took 31 s of wall clock beside
+/// two trainings and a niced build).
+fn thread_cpu_time() -> Duration {
+    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `clock_gettime` writes one `timespec` through the valid pointer it is given.
+    #[allow(unsafe_code)]
+    let status = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut now) };
+    assert_eq!(status, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    Duration::new(u64::try_from(now.tv_sec).unwrap_or(0), u32::try_from(now.tv_nsec).unwrap_or(0))
+}
 
 /// With `EIGENTRAJ_FUZZ_STATS` set, prints one line per case (`fuzz-outcome <target> <outcome>`),
 /// to count how often the deep code (an `Ok`, each kind of error) is reached.
@@ -577,9 +590,10 @@ fn check_snapshot(snapshot: &Path, state: &StateEdit, weights: &WeightsEdit, pol
     }
     std::fs::write(target.join("state.json"), doc.to_string()).expect("writes");
 
-    let started = Instant::now();
+    let started = thread_cpu_time();
     let loaded = load_trained(&target, tch::Device::Cpu);
-    prop_assert!(started.elapsed() < CASE_LIMIT, "loading took {:?}", started.elapsed());
+    let used = thread_cpu_time() - started;
+    prop_assert!(used < CASE_LIMIT, "loading took {used:?} of CPU");
     let trained = match loaded {
         Ok(trained) => trained,
         Err(error) => {
@@ -605,14 +619,15 @@ fn check_snapshot(snapshot: &Path, state: &StateEdit, weights: &WeightsEdit, pol
     let obs = Array3::from_shape_fn((3, config.obs_len, 2), |(n, t, d)| {
         n as f64 * 0.7 + t as f64 * if d == 0 { 0.4 } else { -0.3 }
     });
-    let started = Instant::now();
+    let started = thread_cpu_time();
     let predicted = trained.predict(obs.view());
     note("snapshot", if predicted.is_ok() { "ok-predicts" } else { "ok-refuses-to-predict" });
     if let Ok(futures) = predicted {
         prop_assert_eq!(futures.dim(), (config.num_samples, 3, config.pred_len, 2));
         prop_assert!(futures.iter().all(|v| v.is_finite()));
     }
-    prop_assert!(started.elapsed() < CASE_LIMIT, "predicting took {:?}", started.elapsed());
+    let used = thread_cpu_time() - started;
+    prop_assert!(used < CASE_LIMIT, "predicting took {used:?} of CPU");
     Ok(())
 }
 
@@ -740,10 +755,11 @@ proptest! {
         let dir = tempfile::tempdir().expect("tempdir");
         std::fs::write(dir.path().join(name), &text).expect("writes");
         let (obs, fut) = cache_data();
-        let started = Instant::now();
+        let started = thread_cpu_time();
         let (state, outcome) =
             StateCache::new(dir.path()).fit(obs.view(), fut.view(), CACHE_K, 0.3, &cache_anchors()).expect("fits");
-        prop_assert!(started.elapsed() < CASE_LIMIT, "took {:?}", started.elapsed());
+        let used = thread_cpu_time() - started;
+        prop_assert!(used < CASE_LIMIT, "took {used:?} of CPU");
         note("cache", &format!("{outcome:?}"));
         // Whatever the entry held, the state used has the shapes and finite values of a fit.
         for (descriptor, anchors) in [
