@@ -271,6 +271,7 @@ impl Fixture {
                         max_diff: max,
                         tolerance: Some(0.0),
                         shape_ok: true,
+                        worst: None,
                     });
                 }
             }
@@ -283,6 +284,7 @@ impl Fixture {
                     max_diff: f64::INFINITY,
                     tolerance: Some(0.0),
                     shape_ok: false,
+                    worst: None,
                 });
             }
         }
@@ -292,6 +294,16 @@ impl Fixture {
 
 fn is_under(name: &str, prefix: &str) -> bool {
     name == prefix || name.strip_prefix(prefix).is_some_and(|rest| rest.starts_with('.'))
+}
+
+/// The row-major index of element `flat` of a tensor of `shape`.
+fn unravel(mut flat: i64, shape: &[i64]) -> Vec<i64> {
+    let mut index = vec![0; shape.len()];
+    for (axis, &len) in shape.iter().enumerate().rev() {
+        index[axis] = flat % len;
+        flat /= len;
+    }
+    index
 }
 
 fn to_f64(t: &Tensor) -> Vec<f64> {
@@ -362,22 +374,45 @@ pub struct Comparison {
     pub tolerance: Option<f64>,
     /// Whether the shapes agreed.
     pub shape_ok: bool,
+    /// Where the largest difference is, when both tensors are numbers of one shape: so that a
+    /// failure that does not recur (a flaky run) still says which element and by how much.
+    pub worst: Option<Worst>,
+}
+
+/// The element of the largest difference of a [`Comparison`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Worst {
+    /// Its index, one entry per axis.
+    pub index: Vec<i64>,
+    /// Our value there.
+    pub ours: f64,
+    /// The official value there.
+    pub official: f64,
 }
 
 impl Comparison {
     /// Compares two tensors (both widened to float64).
     pub fn of(name: &str, ours: &Tensor, expected: &Tensor, tolerance: Option<f64>) -> Self {
         let shape_ok = ours.size() == expected.size();
-        let max_diff = if !shape_ok {
-            f64::INFINITY
+        let (max_diff, worst) = if !shape_ok {
+            (f64::INFINITY, None)
         } else if ours.numel() == 0 {
-            0.0
+            (0.0, None)
         } else {
-            let diff = (ours.to_kind(Kind::Double) - expected.to_kind(Kind::Double).to_device(ours.device())).abs();
+            let ours = ours.to_kind(Kind::Double);
+            let expected = expected.to_kind(Kind::Double).to_device(ours.device());
+            let diff = (&ours - &expected).abs();
             // NaN in either side counts as a mismatch.
-            if diff.isnan().any().int64_value(&[]) != 0 { f64::NAN } else { diff.max().double_value(&[]) }
+            if diff.isnan().any().int64_value(&[]) != 0 {
+                (f64::NAN, None)
+            } else {
+                let flat = diff.argmax(None, false).int64_value(&[]);
+                let index = unravel(flat, &ours.size());
+                let worst = Worst { ours: ours.double_value(&index), official: expected.double_value(&index), index };
+                (diff.max().double_value(&[]), Some(worst))
+            }
         };
-        Self { name: name.into(), max_diff, tolerance, shape_ok }
+        Self { name: name.into(), max_diff, tolerance, shape_ok, worst }
     }
 
     /// Within tolerance (exact ones must be 0).
@@ -391,7 +426,11 @@ impl fmt::Display for Comparison {
         let verdict = if self.passed() { "ok" } else { "FAIL" };
         let tolerance = self.tolerance.map_or("exact".into(), |t| format!("{t:.1e}"));
         if self.shape_ok {
-            write!(f, "{verdict:4} {:<60} max |Δ| {:.2e}  (tol {tolerance})", self.name, self.max_diff)
+            write!(f, "{verdict:4} {:<60} max |Δ| {:.2e}  (tol {tolerance})", self.name, self.max_diff)?;
+            match &self.worst {
+                Some(w) if !self.passed() => write!(f, "  at {:?}: ours {:e}, official {:e}", w.index, w.ours, w.official),
+                _ => Ok(()),
+            }
         } else {
             write!(f, "{verdict:4} {:<60} shape mismatch", self.name)
         }
@@ -489,5 +528,22 @@ pub fn check_backbone(fixture: &Fixture, backbone: Box<dyn et_backbone::Backbone
 impl Report {
     fn push(&mut self, comparison: Comparison) {
         self.comparisons.push(comparison);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_comparison_names_the_worst_element_and_both_values() {
+        let official = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0, 4.0, 5.0]).view([2, 3]);
+        let ours = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0, 4.5, 5.1]).view([2, 3]);
+        let comparison = Comparison::of("t", &ours, &official, Some(0.2));
+        assert!(!comparison.passed());
+        assert_eq!(comparison.worst, Some(Worst { index: vec![1, 1], ours: 4.5, official: 4.0 }));
+        assert!(comparison.to_string().ends_with("at [1, 1]: ours 4.5e0, official 4e0"), "{comparison}");
+        // A passing one keeps the line short.
+        assert!(!Comparison::of("t", &ours, &official, Some(1.0)).to_string().contains(" at "));
     }
 }

@@ -48,6 +48,7 @@ fn every_sgcn_intermediate_matches_the_official_hooks() {
                 max_diff: f64::INFINITY,
                 tolerance: Some(0.0),
                 shape_ok: false,
+                worst: None,
             },
         }]);
     }
