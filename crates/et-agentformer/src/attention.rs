@@ -17,6 +17,10 @@
 //! attends only within itself: the projections still run on the whole batch at once, and only
 //! the attention proper runs on groups of scenes packed side by side along the batch axis.
 
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::rc::Rc;
+
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
@@ -215,6 +219,7 @@ impl AgentAwareAttention {
         let (query_steps, key_steps) = (tokens / agents, key.size()[1] / agents);
         let [q, q_self] = [q, q_self].map(|x| scenes.pack(&x, query_steps));
         let [k, v, k_self] = [k, v, k_self].map(|x| scenes.pack(&x, key_steps));
+        let keys_grid = scenes.grid(key_steps);
         let parts: Vec<Tensor> = (0..scenes.groups.len())
             .map(|g| {
                 let heads = Heads {
@@ -224,15 +229,10 @@ impl AgentAwareAttention {
                     q_self: self.split(&q_self[g]),
                     k_self: self.split(&k_self[g]),
                 };
-                let group = &scenes.groups[g];
-                let mut hidden = scenes.padding_mask(group, key_steps);
-                if causal {
-                    // One call with the later steps masked: on packed scenes the logits are few
-                    // and the calls' overhead dominates, unlike the whole batch's blocks.
-                    let later = causal_mask(query_steps, group.widest, scenes.device);
-                    hidden = Some(hidden.map_or(later.shallow_clone(), |padding| padding.logical_or(&later)));
-                }
-                merge_heads(&self.attend(&heads, group.widest, hidden.as_ref(), pass.train).0)
+                // Causal: one call with the later steps masked. On packed scenes the logits are
+                // few and the calls' overhead dominates, unlike the whole batch's blocks.
+                let hidden = if causal { Some(&keys_grid.causal[g]) } else { keys_grid.padding[g].as_ref() };
+                merge_heads(&self.attend(&heads, scenes.groups[g].widest, hidden, pass.train).0)
             })
             .collect();
         self.out_proj.forward(&scenes.unpack(&parts, query_steps))
@@ -321,6 +321,25 @@ pub(crate) struct ScenePacking {
     /// N, the batch's agents.
     agents: i64,
     device: tch::Device,
+    /// The index and mask tensors by step count, built on first use: every attention layer of a
+    /// pass asks for the same one or two.
+    grids: RefCell<BTreeMap<i64, Rc<Grid>>>,
+}
+
+/// What packing a `(steps, N)` grid takes, as tensors on the batch's device.
+#[derive(Debug)]
+struct Grid {
+    /// [`ScenePacking::gather_index`].
+    gather: Tensor,
+    /// [`ScenePacking::scatter_index`].
+    scatter: Tensor,
+    /// Per group, its [padded keys](ScenePacking::padding_mask).
+    padding: Vec<Option<Tensor>>,
+    /// Per group, the keys a causal query may not see: padded, or of a later step.
+    ///
+    /// # Shapes
+    /// Each `(S or 1, 1, steps·W, steps·W)`, boolean.
+    causal: Vec<Tensor>,
 }
 
 /// Scenes packed together: where each starts in the batch, its agents, and W.
@@ -336,7 +355,7 @@ impl ScenePacking {
     /// than two scenes have agents, where attention over the whole batch is already within the
     /// scene.
     pub(crate) fn new(sizes: &[i64], device: tch::Device) -> Option<Self> {
-        let mut by_bucket = std::collections::BTreeMap::<u64, SceneGroup>::new();
+        let mut by_bucket = BTreeMap::<u64, SceneGroup>::new();
         let (mut first, mut scenes) = (0, 0);
         for &size in sizes {
             if size > 0 {
@@ -352,7 +371,31 @@ impl ScenePacking {
             }
             first += size.max(0);
         }
-        (scenes >= 2).then(|| Self { groups: by_bucket.into_values().collect(), agents: first, device })
+        (scenes >= 2).then(|| Self {
+            groups: by_bucket.into_values().collect(),
+            agents: first,
+            device,
+            grids: RefCell::default(),
+        })
+    }
+
+    /// The tensors of a `(steps, N)` grid (cached).
+    fn grid(&self, steps: i64) -> Rc<Grid> {
+        let build = || {
+            let index = |values: Vec<i64>| Tensor::from_slice(&values).to_device(self.device);
+            let padding: Vec<Option<Tensor>> = self.groups.iter().map(|g| self.padding_mask(g, steps)).collect();
+            let causal = self
+                .groups
+                .iter()
+                .zip(&padding)
+                .map(|(group, padded)| {
+                    let later = causal_mask(steps, group.widest, self.device);
+                    padded.as_ref().map_or_else(|| later.shallow_clone(), |padded| padded.logical_or(&later))
+                })
+                .collect();
+            Rc::new(Grid { gather: index(self.gather_index(steps)), scatter: index(self.scatter_index(steps)), padding, causal })
+        };
+        self.grids.borrow_mut().entry(steps).or_insert_with(build).clone()
     }
 
     /// For each slot of every group's packed grid `(S, steps, W)`, group after group, its token
@@ -410,7 +453,7 @@ impl ScenePacking {
     /// `(1, steps·N, D)` → each `(S, steps·W, D)`.
     fn pack(&self, x: &Tensor, steps: i64) -> Vec<Tensor> {
         let dim = x.size()[2];
-        let packed = x.index_select(1, &Tensor::from_slice(&self.gather_index(steps)).to_device(self.device));
+        let packed = x.index_select(1, &self.grid(steps).gather);
         let mut start = 0;
         self.groups
             .iter()
@@ -427,7 +470,7 @@ impl ScenePacking {
     /// each `(S, steps·W, D)` → `(1, steps·N, D)`.
     fn unpack(&self, parts: &[Tensor], steps: i64) -> Tensor {
         let flat: Vec<Tensor> = parts.iter().map(|part| part.reshape([1, -1, part.size()[2]])).collect();
-        Tensor::cat(&flat, 1).index_select(1, &Tensor::from_slice(&self.scatter_index(steps)).to_device(self.device))
+        Tensor::cat(&flat, 1).index_select(1, &self.grid(steps).scatter)
     }
 }
 
@@ -491,6 +534,14 @@ mod tests {
         assert_eq!(mask.size(), [2, 1, 1, 12]);
         assert_eq!(mask.sum(Kind::Int64).int64_value(&[]), 3, "one padded slot of scene 4 per step");
         assert!(packing.padding_mask(&packing.groups[0], steps).is_none());
+        // Built once per step count; a causal query sees neither a padded key nor a later step.
+        let grid = packing.grid(steps);
+        assert!(Rc::ptr_eq(&grid, &packing.grid(steps)));
+        let causal = &grid.causal[2];
+        assert_eq!(causal.size(), [2, 1, 12, 12]);
+        let later = causal_mask(steps, 4, Device::Cpu);
+        assert!(causal.equal(&mask.logical_or(&later)));
+        assert!(grid.causal[0].equal(&causal_mask(steps, 1, Device::Cpu)), "unpadded: only the later steps");
         assert!(ScenePacking::new(&[0, 4, 0], Device::Cpu).is_none(), "one scene needs no packing");
     }
 }

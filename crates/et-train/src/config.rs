@@ -568,9 +568,9 @@ impl TrainConfig {
     }
 
     /// The training stage a Euclidean recipe is for: `vae` or `dlow` for AgentFormer, none for the
-    /// single-stage models.
+    /// single-stage models and for every ET-space run (ET-AgentFormer trains in one stage).
     pub fn stage(&self) -> Option<&'static str> {
-        (self.baseline == "agentformer").then(|| self.agentformer_run().stage.name())
+        (self.space == Space::Euclidean && self.baseline == "agentformer").then(|| self.agentformer_run().stage.name())
     }
 }
 

@@ -668,6 +668,9 @@ mod tests {
         assert_eq!(dirs, ["vae", "run"]);
         let [vae, dlow] = [&stages[0].config, &stages[1].config];
         assert_eq!((vae.stage(), dlow.stage()), (Some("vae"), Some("dlow")));
+        // ET-AgentFormer is one stage: its cell names none (it used to log "vae stage").
+        let et = Cell::parse("agentformer-et-sceneattn-zara1-s0-p20").expect("parses");
+        assert_eq!(et.config(None).expect("one run").stage(), None);
         // §7 item 5: 100 → 25 epochs with StepLR every 10 → 3 (2.5 rounded); 50 → 10 with 5 → 1,
         // and zara1's DLow keeps its rate constant for 10 → 2 epochs before the linear decay.
         assert_eq!((vae.num_epochs, vae.lr_schd_step, vae.lr), (25, 3, 1e-4));
