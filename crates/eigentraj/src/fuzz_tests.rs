@@ -7,37 +7,22 @@
 //! `EIGENTRAJ_FUZZ_CASES=100000` and `EIGENTRAJ_FUZZ_SEED=<u64>`.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use et_fuzz::json::{Step, at, paths};
+use et_fuzz::thread_cpu_time;
 use proptest::prelude::*;
-use proptest::test_runner::RngSeed;
 use serde_json::{Map, Value, json};
 
 use crate::evaluate::evaluate_file;
 
+/// A single case using more CPU time than this is a failure (a hang, or work out of proportion to
+/// the input).
 const CASE_LIMIT: Duration = Duration::from_secs(10);
 
-/// With `EIGENTRAJ_FUZZ_STATS` set, prints one line per case (`fuzz-outcome <target> <outcome>`),
-/// to count how often the deep code (an `Ok`, each kind of error) is reached.
-fn note(target: &str, outcome: &str) {
-    if std::env::var_os("EIGENTRAJ_FUZZ_STATS").is_some() {
-        eprintln!("fuzz-outcome {target} {outcome}");
-    }
-}
-
-fn fuzz_config(ci: u32) -> ProptestConfig {
-    let cases = std::env::var("EIGENTRAJ_FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse::<u64>().ok())
-        .map_or(ci, |n| (n * u64::from(ci) / 1000).clamp(1, u64::from(u32::MAX)) as u32);
-    let seed = std::env::var("EIGENTRAJ_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x5eed_e7a7);
-    ProptestConfig {
-        cases,
-        failure_persistence: None,
-        rng_seed: RngSeed::Fixed(seed),
-        max_shrink_iters: 2048,
-        ..ProptestConfig::default()
-    }
+/// This file's seed and shrink budget (`et_fuzz::config`).
+fn fuzz_config(ci_cases: u32) -> ProptestConfig {
+    et_fuzz::config(ci_cases, 0x5eed_e7a7, 2048)
 }
 
 /// A coordinate: plausible, or an edge case JSON can carry.
@@ -119,46 +104,10 @@ fn predictions() -> impl Strategy<Value = Value> {
     )
 }
 
-/// A step into a JSON document.
-#[derive(Debug, Clone)]
-enum Step {
-    Key(String),
-    Index(usize),
-}
-
-fn paths(value: &Value, prefix: &mut Vec<Step>, out: &mut Vec<Vec<Step>>) {
-    out.push(prefix.clone());
-    match value {
-        Value::Object(map) => {
-            for (key, child) in map {
-                prefix.push(Step::Key(key.clone()));
-                paths(child, prefix, out);
-                prefix.pop();
-            }
-        }
-        Value::Array(items) => {
-            for (i, child) in items.iter().enumerate() {
-                prefix.push(Step::Index(i));
-                paths(child, prefix, out);
-                prefix.pop();
-            }
-        }
-        _ => {}
-    }
-}
-
-fn at<'a>(value: &'a mut Value, path: &[Step]) -> &'a mut Value {
-    path.iter().fold(value, |v, step| match step {
-        Step::Key(k) => &mut v[k.as_str()],
-        Step::Index(i) => &mut v[*i],
-    })
-}
-
 /// One structural edit: replace a node, delete it, duplicate an array's first element, wrap a
 /// node in an array, or add an unknown key.
 fn edit(doc: &mut Value, target: &prop::sample::Index, kind: u8, value: &Value) {
-    let mut all = Vec::new();
-    paths(doc, &mut Vec::new(), &mut all);
+    let all = paths(doc);
     let path = target.get(&all).clone();
     match kind {
         0 => *at(doc, &path) = value.clone(),
@@ -208,12 +157,13 @@ fn check(text: &str, collision_distance: f64) -> Result<(), TestCaseError> {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("predictions.json");
     std::fs::write(&path, text).expect("writes");
-    let started = Instant::now();
+    let started = thread_cpu_time();
     let result = evaluate_file(&path, collision_distance);
-    prop_assert!(started.elapsed() < CASE_LIMIT, "took {:?}", started.elapsed());
+    let used = thread_cpu_time() - started;
+    prop_assert!(used < CASE_LIMIT, "took {:?}", used);
     match result {
         Ok((predictions, metrics)) => {
-            note("evaluate", "ok");
+            et_fuzz::note("evaluate", "ok");
             let peds: usize = predictions.scenes.iter().map(|s| s.gt.shape()[0]).sum();
             prop_assert_eq!(metrics.len(), peds);
             let columns = [
@@ -231,7 +181,7 @@ fn check(text: &str, collision_distance: f64) -> Result<(), TestCaseError> {
             prop_assert!(metrics.ade.iter().zip(&metrics.jade).all(|(a, j)| *a >= 0.0 && *a <= *j * (1.0 + 1e-12)));
         }
         Err(error) => {
-            note("evaluate", "err");
+            et_fuzz::note("evaluate", "err");
             let message = format!("{error:#}");
             prop_assert!(message.contains("predictions.json") || message.contains("collision-distance"), "{}", message);
         }

@@ -11,38 +11,19 @@
 //! The regression tests at the end keep the minimal input of every crash found.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use et_data::{Dataset, Error, Row, SequenceConfig, Split, cut_sequences, parse_rows, read_rows, read_sdd_ratios};
+use et_fuzz::thread_cpu_time;
 use proptest::prelude::*;
-use proptest::test_runner::RngSeed;
 
-/// A single case taking longer than this is a failure (a hang, or work out of proportion to the
-/// input). Generous: the machine may be busy.
+/// A single case using more CPU time than this is a failure (a hang, or work out of proportion to
+/// the input).
 const CASE_LIMIT: Duration = Duration::from_secs(10);
 
-/// With `EIGENTRAJ_FUZZ_STATS` set, prints one line per case (`fuzz-outcome <target> <outcome>`),
-/// to count how often the deep code (an `Ok`, each kind of error) is reached.
-fn note(target: &str, outcome: &str) {
-    if std::env::var_os("EIGENTRAJ_FUZZ_STATS").is_some() {
-        eprintln!("fuzz-outcome {target} {outcome}");
-    }
-}
-
-/// `ci` cases, or `EIGENTRAJ_FUZZ_CASES` scaled by `ci / 1000` for the slower targets.
-fn fuzz_config(ci: u32) -> ProptestConfig {
-    let cases = std::env::var("EIGENTRAJ_FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse::<u64>().ok())
-        .map_or(ci, |n| (n * u64::from(ci) / 1000).clamp(1, u64::from(u32::MAX)) as u32);
-    let seed = std::env::var("EIGENTRAJ_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x5eed_e7da);
-    ProptestConfig {
-        cases,
-        failure_persistence: None,
-        rng_seed: RngSeed::Fixed(seed),
-        max_shrink_iters: 4096,
-        ..ProptestConfig::default()
-    }
+/// This file's seed and shrink budget (`et_fuzz::config`).
+fn fuzz_config(ci_cases: u32) -> ProptestConfig {
+    et_fuzz::config(ci_cases, 0x5eed_e7da, 4096)
 }
 
 /// A number as text: mostly plausible values, often an edge case.
@@ -156,11 +137,11 @@ fn has_duplicate(rows: &[Row]) -> bool {
 /// Parses and cuts, checking the invariants of what comes back.
 fn parse_and_cut(text: &str, config: &SequenceConfig) -> Result<(), TestCaseError> {
     let path = Path::new("fuzz.txt");
-    let started = Instant::now();
+    let started = thread_cpu_time();
     let rows = match parse_rows(text, path) {
         Ok(rows) => rows,
         Err(Error::Malformed { path: p, line, .. }) => {
-            note("parse", "malformed");
+            et_fuzz::note("parse", "malformed");
             prop_assert_eq!(p, path);
             prop_assert!(line >= 1 && line <= text.lines().count(), "line {} of {}", line, text.lines().count());
             return Ok(());
@@ -170,16 +151,17 @@ fn parse_and_cut(text: &str, config: &SequenceConfig) -> Result<(), TestCaseErro
     prop_assert!(rows.iter().all(|r| [r.frame, r.ped, r.x, r.y].iter().all(|v| v.is_finite())));
     prop_assert!(rows.len() <= text.lines().count());
     let result = cut_sequences(&rows, path, 3, config);
-    prop_assert!(started.elapsed() < CASE_LIMIT, "took {:?}", started.elapsed());
+    let used = thread_cpu_time() - started;
+    prop_assert!(used < CASE_LIMIT, "took {:?}", used);
     match result {
         Err(Error::DuplicateRow { line, first_line, .. }) => {
-            note("cut", "duplicate");
+            et_fuzz::note("cut", "duplicate");
             prop_assert!(has_duplicate(&rows), "a duplicate reported where there is none");
             prop_assert!(first_line < line, "first at {}, again at {}", first_line, line);
         }
         Err(other) => return Err(TestCaseError::fail(format!("unexpected error {other}"))),
         Ok(scenes) => {
-            note("cut", if scenes.is_empty() { "ok-no-scene" } else { "ok-scenes" });
+            et_fuzz::note("cut", if scenes.is_empty() { "ok-no-scene" } else { "ok-scenes" });
             prop_assert!(!has_duplicate(&rows), "a duplicate (frame, ped) pair was accepted");
             let frames: Vec<f64> = rows.iter().map(|r| r.frame).collect();
             for scene in &scenes {
@@ -266,11 +248,11 @@ fn check_ratios(text: &str) -> Result<(), TestCaseError> {
     std::fs::write(&path, text).expect("writes");
     match read_sdd_ratios(&path) {
         Ok(ratios) => {
-            note("sdd-ratios", if ratios.is_empty() { "ok-empty" } else { "ok" });
+            et_fuzz::note("sdd-ratios", if ratios.is_empty() { "ok-empty" } else { "ok" });
             prop_assert!(ratios.values().all(|r| r.is_finite() && *r > 0.0));
         }
         Err(Error::Malformed { path: p, line, .. }) => {
-            note("sdd-ratios", "malformed");
+            et_fuzz::note("sdd-ratios", "malformed");
             prop_assert!(p == path && line >= 2);
         }
         Err(other) => return Err(TestCaseError::fail(format!("unexpected error {other}"))),
@@ -297,10 +279,11 @@ proptest! {
 fn load_all(dataset: Dataset, root: &Path) -> Result<(), TestCaseError> {
     let config = SequenceConfig { obs_len: 3, pred_len: 2, min_peds: 1, ..SequenceConfig::default() };
     for split in Split::ALL {
-        let started = Instant::now();
+        let started = thread_cpu_time();
         let result = dataset.load(root, split, &config);
-        prop_assert!(started.elapsed() < CASE_LIMIT, "{} {}: took {:?}", dataset, split, started.elapsed());
-        note(
+        let used = thread_cpu_time() - started;
+        prop_assert!(used < CASE_LIMIT, "{} {}: took {:?}", dataset, split, used);
+        et_fuzz::note(
             &format!("load-{dataset}"),
             match &result {
                 Ok(_) => "ok",
@@ -433,7 +416,7 @@ fn regression_pedestrians_minus_zero_and_zero_are_one_pedestrian() {
 /// `GCS_LAST_FRAME` before interpolating (a frame of −1e17 once grew the process past 4.5 GB).
 #[test]
 fn absurd_frame_ids_are_not_iterated() {
-    let started = Instant::now();
+    let started = thread_cpu_time();
     let text = "0 1 1 1\n1e17 1 2 2\n1e300 1 3 3\n-1e17 1 0 0\n";
     let config = SequenceConfig { obs_len: 2, pred_len: 2, min_peds: 1, ..SequenceConfig::default() };
     let scenes = cut_sequences(&rows(text), Path::new("r.txt"), 0, &config).expect("cuts");
@@ -448,5 +431,6 @@ fn absurd_frame_ids_are_not_iterated() {
         let result = Dataset::Gcs.load(root.path(), Split::Train, &config);
         assert_eq!(matches!(result, Err(Error::Malformed { .. })), refused, "{frames}: {result:?}");
     }
-    assert!(started.elapsed() < Duration::from_secs(5), "took {:?}", started.elapsed());
+    let used = thread_cpu_time() - started;
+    assert!(used < Duration::from_secs(5), "took {:?}", used);
 }

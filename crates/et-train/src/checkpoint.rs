@@ -77,15 +77,9 @@ pub struct Snapshot<'a> {
     pub state: Value,
 }
 
-/// Writes `contents` to `path` through `<path>.tmp-<pid>` and a rename (creating the parent
-/// folder), so a reader, or a run killed at any moment, never sees a half-written file.
+/// [`et_fs::write_file_atomic`], with this crate's error.
 pub fn write_file_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(io(parent))?;
-    }
-    let tmp = PathBuf::from(format!("{}.tmp-{}", path.display(), std::process::id()));
-    std::fs::write(&tmp, contents).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    et_fs::write_file_atomic(path, contents).map_err(|e| Error::Io { path: e.path, source: e.source })
 }
 
 /// 64-bit FNV-1a of `bytes`, continuing from `hash` (start with [`FNV_OFFSET`]): stable across
@@ -358,18 +352,5 @@ mod tests {
         std::fs::remove_file(dir.join("weights.safetensors")).expect("removes");
         let error = load_weights(&dir, &mut vars).expect_err("no weights").to_string();
         assert!(error.contains("weights.safetensors") && error.contains("delete the run folder"), "{error}");
-    }
-
-    #[test]
-    fn an_atomic_file_write_creates_its_folder_replaces_the_file_and_leaves_no_temporary() {
-        let root = tempfile::tempdir().expect("tempdir");
-        let path = root.path().join("new/cell.json");
-        write_file_atomic(&path, b"first").expect("writes");
-        write_file_atomic(&path, b"second").expect("replaces");
-        assert_eq!(std::fs::read(&path).expect("reads"), b"second");
-        let names: Vec<_> = std::fs::read_dir(root.path().join("new")).expect("lists").flatten().collect();
-        assert_eq!(names.len(), 1, "only the file itself remains");
-        let error = write_file_atomic(&path.join("under-a-file"), b"x").expect_err("a file is not a folder");
-        assert!(error.to_string().contains("cell.json"), "the error names the path: {error}");
     }
 }

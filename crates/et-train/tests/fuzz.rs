@@ -16,50 +16,20 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 use et_anchors::AnchorParams;
+use et_fuzz::json::{Step, at, get, paths};
+use et_fuzz::thread_cpu_time;
 use et_train::{CacheOutcome, RunOptions, StateCache, TrainConfig, et_state_from_json, load_trained, train};
 use ndarray::Array3;
 use proptest::prelude::*;
-use proptest::test_runner::RngSeed;
 use serde_json::{Map, Value, json};
 
 /// A single case using more CPU time than this is a failure (a mutated input must not make the
 /// code hang or churn).
 const CASE_LIMIT: Duration = Duration::from_secs(20);
 
-/// CPU time used by the calling thread. Cases are bounded by it rather than by wall-clock time,
-/// which grows with whatever else the machine runs (a case once took 31 s of wall clock beside
-/// two trainings and a niced build).
-fn thread_cpu_time() -> Duration {
-    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `clock_gettime` writes one `timespec` through the valid pointer it is given.
-    #[allow(unsafe_code)]
-    let status = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut now) };
-    assert_eq!(status, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
-    Duration::new(u64::try_from(now.tv_sec).unwrap_or(0), u32::try_from(now.tv_nsec).unwrap_or(0))
-}
-
-/// With `EIGENTRAJ_FUZZ_STATS` set, prints one line per case (`fuzz-outcome <target> <outcome>`),
-/// to count how often the deep code (an `Ok`, each kind of error) is reached.
-fn note(target: &str, outcome: &str) {
-    if std::env::var_os("EIGENTRAJ_FUZZ_STATS").is_some() {
-        eprintln!("fuzz-outcome {target} {outcome}");
-    }
-}
-
-/// `ci` cases, or `EIGENTRAJ_FUZZ_CASES` scaled by `ci / 1000` for the slower targets.
-fn fuzz_config(ci: u32) -> ProptestConfig {
-    let cases = std::env::var("EIGENTRAJ_FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse::<u64>().ok())
-        .map_or(ci, |n| (n * u64::from(ci) / 1000).clamp(1, u64::from(u32::MAX)) as u32);
-    let seed = std::env::var("EIGENTRAJ_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x5eed_e7a1);
-    ProptestConfig {
-        cases,
-        failure_persistence: None,
-        rng_seed: RngSeed::Fixed(seed),
-        max_shrink_iters: 1024,
-        ..ProptestConfig::default()
-    }
+/// This file's seed and shrink budget (`et_fuzz::config`).
+fn fuzz_config(ci_cases: u32) -> ProptestConfig {
+    et_fuzz::config(ci_cases, 0x5eed_e7a1, 1024)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -102,49 +72,6 @@ fn json_value() -> impl Strategy<Value = Value> {
     })
 }
 
-/// A step into a JSON document.
-#[derive(Debug, Clone)]
-enum Step {
-    Key(String),
-    Index(usize),
-}
-
-/// Every path of `value` (the root is the empty path), depth first.
-fn paths(value: &Value, prefix: &mut Vec<Step>, out: &mut Vec<Vec<Step>>) {
-    out.push(prefix.clone());
-    match value {
-        Value::Object(map) => {
-            for (key, child) in map {
-                prefix.push(Step::Key(key.clone()));
-                paths(child, prefix, out);
-                prefix.pop();
-            }
-        }
-        Value::Array(items) => {
-            for (i, child) in items.iter().enumerate() {
-                prefix.push(Step::Index(i));
-                paths(child, prefix, out);
-                prefix.pop();
-            }
-        }
-        _ => {}
-    }
-}
-
-fn get<'a>(value: &'a Value, path: &[Step]) -> &'a Value {
-    path.iter().fold(value, |v, step| match step {
-        Step::Key(k) => &v[k.as_str()],
-        Step::Index(i) => &v[*i],
-    })
-}
-
-fn at<'a>(value: &'a mut Value, path: &[Step]) -> &'a mut Value {
-    path.iter().fold(value, |v, step| match step {
-        Step::Key(k) => &mut v[k.as_str()],
-        Step::Index(i) => &mut v[*i],
-    })
-}
-
 /// One edit of a JSON document.
 #[derive(Debug, Clone)]
 struct Edit {
@@ -170,8 +97,7 @@ fn number_edit() -> impl Strategy<Value = Edit> {
 
 /// Applies an edit: replace, delete, add an unknown key, scale a number, wrap, truncate an array.
 fn apply(doc: &mut Value, edit: &Edit) {
-    let mut all = Vec::new();
-    paths(doc, &mut Vec::new(), &mut all);
+    let mut all = paths(doc);
     let focused: Vec<_> = match edit.focus {
         1 => all.iter().filter(|p| get(doc, p).is_number()).cloned().collect(),
         2 => all.iter().filter(|p| get(doc, p).is_array() || get(doc, p).is_object()).cloned().collect(),
@@ -285,10 +211,10 @@ fn valid_configs() -> Vec<Value> {
 /// work and that survives being written and read back (as every snapshot does).
 fn check_config(text: &str) -> Result<(), TestCaseError> {
     let Ok(config) = TrainConfig::from_json(text, "fuzz.json") else {
-        note("config", "err");
+        et_fuzz::note("config", "err");
         return Ok(());
     };
-    note("config", "ok");
+    et_fuzz::note("config", "ok");
     prop_assert!(config.clone().validated().is_ok());
     let _ = (config.batching(), config.entry().name, config.dataset(), config.static_dist());
     let sizes = config.backbone_config();
@@ -540,8 +466,7 @@ fn apply_state_edit(state: &mut Value, edit: &StateEdit) {
         let mut sizes =
             serde_json::to_value(TrainConfig { baseline: baseline.into(), ..TrainConfig::default() }.backbone_config())
                 .expect("serialises");
-        let mut all = Vec::new();
-        paths(&sizes, &mut Vec::new(), &mut all);
+        let mut all = paths(&sizes);
         all.retain(|p| get(&sizes, p).is_number());
         if !all.is_empty() {
             let path = number.get(&all).clone();
@@ -603,7 +528,7 @@ fn check_snapshot(snapshot: &Path, state: &StateEdit, weights: &WeightsEdit, pol
                 et_train::Error::Torch(_) => "err-torch",
                 _ => "err-other",
             };
-            note("snapshot", kind);
+            et_fuzz::note("snapshot", kind);
             if std::env::var_os("EIGENTRAJ_FUZZ_STATS").is_some() {
                 eprintln!("fuzz-error {}", error.to_string().chars().take(150).collect::<String>());
             }
@@ -621,7 +546,7 @@ fn check_snapshot(snapshot: &Path, state: &StateEdit, weights: &WeightsEdit, pol
     });
     let started = thread_cpu_time();
     let predicted = trained.predict(obs.view());
-    note("snapshot", if predicted.is_ok() { "ok-predicts" } else { "ok-refuses-to-predict" });
+    et_fuzz::note("snapshot", if predicted.is_ok() { "ok-predicts" } else { "ok-refuses-to-predict" });
     if let Ok(futures) = predicted {
         prop_assert_eq!(futures.dim(), (config.num_samples, 3, config.pred_len, 2));
         prop_assert!(futures.iter().all(|v| v.is_finite()));
@@ -681,7 +606,7 @@ proptest! {
         }
         if let Ok(value) = serde_json::from_str::<Value>(&text) {
             let read = et_state_from_json(&value, Path::new("state.json"));
-            note("et-state", if read.is_ok() { "ok" } else { "err" });
+            et_fuzz::note("et-state", if read.is_ok() { "ok" } else { "err" });
             if let Ok(state) = read {
                 // What was read is what is written back.
                 let again = et_state_from_json(&et_train::et_state_json(&state), Path::new("state.json"));
@@ -760,7 +685,7 @@ proptest! {
             StateCache::new(dir.path()).fit(obs.view(), fut.view(), CACHE_K, 0.3, &cache_anchors()).expect("fits");
         let used = thread_cpu_time() - started;
         prop_assert!(used < CASE_LIMIT, "took {used:?} of CPU");
-        note("cache", &format!("{outcome:?}"));
+        et_fuzz::note("cache", &format!("{outcome:?}"));
         // Whatever the entry held, the state used has the shapes and finite values of a fit.
         for (descriptor, anchors) in [
             (&state.space.moving, &state.anchors.moving),

@@ -12,8 +12,8 @@ use et_train::{Batching, RunOptions, Space, TrainConfig, train};
 use serde_json::{Value, json};
 
 use crate::cells::{check_backbones, parse_kmeans, parse_spaces, space_name};
-use crate::files::write_file_atomic;
 use crate::provenance::{elapsed_s, provenance};
+use et_fs::write_file_atomic;
 
 /// Options of `cargo xtask bench epochs`.
 #[derive(clap::Args)]
@@ -163,5 +163,6 @@ pub fn run(args: &Args) -> Result<()> {
         name += "-sceneattn";
     }
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())
+    write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?;
+    Ok(())
 }

@@ -13,8 +13,8 @@ use et_train::{
 };
 use serde_json::{Value, json};
 
-use crate::files::write_file_atomic;
 use crate::provenance::{invocation, provenance};
+use et_fs::write_file_atomic;
 
 /// Fitted ET states shared by every cell on the same split (git-ignored).
 pub const STATE_CACHE: &str = "runs/cache/et-state";

@@ -10,9 +10,9 @@ use anyhow::{Context, Result, bail};
 use et_train::{Space, TrainConfig};
 
 use crate::cells::{Cell, Variant, space_name};
-use crate::files::write_file_atomic;
 use crate::paper::{PIXEL_DATASETS, SCENES};
 use crate::table2::TABLE2_BACKBONES;
+use et_fs::write_file_atomic;
 
 /// Options of `cargo xtask configs`.
 #[derive(clap::Args)]

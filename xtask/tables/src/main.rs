@@ -15,7 +15,6 @@ mod bench;
 mod cells;
 #[cfg(feature = "torch")]
 mod configs;
-mod files;
 #[cfg(feature = "torch")]
 mod paper;
 #[cfg(feature = "torch")]

@@ -10,8 +10,8 @@ use et_train::TrainConfig;
 use serde_json::{Value, json};
 
 use crate::cells::Cell;
-use crate::files::write_file_atomic;
 use crate::provenance::{elapsed_s, provenance};
+use et_fs::write_file_atomic;
 
 /// Options of `cargo xtask study patience`.
 #[derive(clap::Args)]
@@ -109,7 +109,8 @@ pub fn run(args: &Args) -> Result<()> {
     let studies = args.out_dir.join("studies");
     let value = json!({"cells": rows, "provenance": provenance(elapsed_s(), json!({}))});
     write_file_atomic(&studies.join("patience.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    write_file_atomic(&studies.join("patience.md"), md.as_bytes())
+    write_file_atomic(&studies.join("patience.md"), md.as_bytes())?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -15,8 +15,8 @@ use et_metrics::PedMetrics;
 use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
-use crate::files::write_file_atomic;
 use crate::provenance::{invocation, provenance};
+use et_fs::write_file_atomic;
 
 /// Options of `cargo xtask study epochs`.
 #[derive(clap::Args)]
@@ -310,7 +310,8 @@ pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
     let value = json!({"rows": rows, "provenance": provenance(started.elapsed().as_secs_f64(), json!({}))});
     let out = args.out_dir.join("studies");
     write_file_atomic(&out.join("sdd-tracks.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    write_file_atomic(&out.join("sdd-tracks.md"), md.as_bytes())
+    write_file_atomic(&out.join("sdd-tracks.md"), md.as_bytes())?;
+    Ok(())
 }
 
 #[cfg(test)]

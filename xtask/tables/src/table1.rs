@@ -16,8 +16,8 @@ use et_descriptor::{
 use ndarray::Array3;
 use serde_json::{Value, json};
 
-use crate::files::write_file_atomic;
 use crate::provenance::provenance;
+use et_fs::write_file_atomic;
 
 /// How the curve descriptors are fitted.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

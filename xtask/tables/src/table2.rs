@@ -11,10 +11,10 @@ use et_train::{Space, TrainConfig};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
-use crate::files::write_file_atomic;
 use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
 use crate::provenance::{elapsed_s, provenance};
 use crate::table5::{Patience, parse_patience};
+use et_fs::write_file_atomic;
 
 /// Options of `cargo xtask reproduce table2`.
 #[derive(clap::Args)]
@@ -286,7 +286,8 @@ pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], pat
     }
     let value = json!({"cells": finished, "missing": missing, "provenance": provenance(elapsed_s(), json!({}))});
     write_file_atomic(&path.with_extension("json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
-    write_file_atomic(&path.with_extension("md"), md.as_bytes())
+    write_file_atomic(&path.with_extension("md"), md.as_bytes())?;
+    Ok(())
 }
 
 /// One scene × space line of a backbone's section (ADE and FDE with three decimals in metres,

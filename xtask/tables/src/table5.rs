@@ -16,10 +16,10 @@ use et_train::{Space, Trained, load_trained};
 use serde_json::{Value, json};
 
 use crate::cells::{Cell, Variant, check_backbones, check_datasets, mean_std, space_name};
-use crate::files::write_file_atomic;
 use crate::paper::{self, AblationRow, SCENES, tolerance};
 use crate::provenance::{command_line, provenance};
 use crate::table2::cells_table;
+use et_fs::write_file_atomic;
 
 /// A patience for the Euclidean cells: `none` (the full recipe) or a positive integer.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -141,6 +141,9 @@ const VAL_COLOR: RGBColor = PALETTE[1];
 const BEST_COLOR: RGBColor = PALETTE[3];
 const LR_COLOR: RGBColor = RGBColor(120, 120, 120);
 
+/// One line of a panel: its colour and the value it plots for each epoch.
+type Series<'a> = (RGBColor, &'a dyn Fn(&EpochRecord) -> f64);
+
 const CURVES: Layout = Layout { margin: 10, margin_right: 24, x_label_area: 50, y_label_area: 80 };
 
 struct History<'a> {
@@ -176,7 +179,7 @@ impl History<'_> {
         cell: &Drawing<DB>,
         caption: &str,
         y_desc: &str,
-        series: &[(RGBColor, &dyn Fn(&EpochRecord) -> f64)],
+        series: &[Series<'_>],
         mark_best_value: bool,
     ) -> Result<()> {
         let h = &self.record.history;
@@ -265,7 +268,7 @@ impl Draw for History<'_> {
                 .map(|name| move |e: &EpochRecord| e.train_terms.get(*name).copied().unwrap_or(f64::NAN))
                 .collect();
             let colors = PALETTE.iter().skip(4).cycle();
-            let series: Vec<(RGBColor, &dyn Fn(&EpochRecord) -> f64)> =
+            let series: Vec<Series<'_>> =
                 colors.zip(&getters).map(|(c, g)| (*c, g as &dyn Fn(&EpochRecord) -> f64)).collect();
             self.panel(&cells[1], "training loss terms per epoch", &names.terms_axis, &series, false)?;
             for ((color, _), name) in series.iter().zip(&terms) {

@@ -263,11 +263,9 @@ impl Predictions<'_> {
             chart.draw_series(DashedLineSeries::new(best, 9, 5, color.stroke_width(3))).map_err(plot_error)?;
         }
         // The ground truth last, on top.
-        for p in 0..n {
-            chart
-                .draw_series(LineSeries::new(joined(p, truth[p].clone()), BLACK.stroke_width(2)))
-                .map_err(plot_error)?;
-            chart.draw_series(truth[p].iter().map(|&q| Circle::new(q, 2, BLACK.filled()))).map_err(plot_error)?;
+        for (p, path) in truth.iter().enumerate().take(n) {
+            chart.draw_series(LineSeries::new(joined(p, path.clone()), BLACK.stroke_width(2))).map_err(plot_error)?;
+            chart.draw_series(path.iter().map(|&q| Circle::new(q, 2, BLACK.filled()))).map_err(plot_error)?;
         }
         Ok(())
     }
