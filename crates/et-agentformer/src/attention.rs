@@ -393,7 +393,12 @@ impl ScenePacking {
                     padded.as_ref().map_or_else(|| later.shallow_clone(), |padded| padded.logical_or(&later))
                 })
                 .collect();
-            Rc::new(Grid { gather: index(self.gather_index(steps)), scatter: index(self.scatter_index(steps)), padding, causal })
+            Rc::new(Grid {
+                gather: index(self.gather_index(steps)),
+                scatter: index(self.scatter_index(steps)),
+                padding,
+                causal,
+            })
         };
         self.grids.borrow_mut().entry(steps).or_insert_with(build).clone()
     }
@@ -517,7 +522,8 @@ mod tests {
         let packing = ScenePacking::new(&[1, 5, 0, 2, 3, 8, 4], Device::Cpu).expect("several scenes");
         let groups: Vec<(Vec<i64>, Vec<i64>, i64)> =
             packing.groups.iter().map(|g| (g.firsts.clone(), g.sizes.clone(), g.widest)).collect();
-        let expected = [(vec![0], vec![1], 1), (vec![6], vec![2], 2), (vec![8, 19], vec![3, 4], 4), (vec![1, 11], vec![5, 8], 8)];
+        let expected =
+            [(vec![0], vec![1], 1), (vec![6], vec![2], 2), (vec![8, 19], vec![3, 4], 4), (vec![1, 11], vec![5, 8], 8)];
         assert_eq!(groups, expected.to_vec());
         assert_eq!(packing.agents, 23);
         let steps = 3;

@@ -68,8 +68,8 @@ mod transformer;
 use et_backbone::{Backbone, EtInput};
 use tch::{Tensor, nn};
 
-pub use euclidean::{Dlow as EuclideanDlow, EuclideanConfig, Vae as EuclideanVae};
 use attention::ScenePacking;
+pub use euclidean::{Dlow as EuclideanDlow, EuclideanConfig, Vae as EuclideanVae};
 use transformer::{ContextEncoder, FutureDecoder};
 
 /// The bridge's sizes: `agentformer_pre.yml` as EigenTrajectory overrides it (reference §3.5).

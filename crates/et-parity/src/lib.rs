@@ -428,7 +428,9 @@ impl fmt::Display for Comparison {
         if self.shape_ok {
             write!(f, "{verdict:4} {:<60} max |Δ| {:.2e}  (tol {tolerance})", self.name, self.max_diff)?;
             match &self.worst {
-                Some(w) if !self.passed() => write!(f, "  at {:?}: ours {:e}, official {:e}", w.index, w.ours, w.official),
+                Some(w) if !self.passed() => {
+                    write!(f, "  at {:?}: ours {:e}, official {:e}", w.index, w.ours, w.official)
+                }
                 _ => Ok(()),
             }
         } else {
