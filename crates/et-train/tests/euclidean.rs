@@ -274,10 +274,13 @@ fn the_committed_stgcnn_euclidean_zara1_cell_tests_to_its_recorded_metrics() {
 }
 
 /// The first epoch of the committed Euclidean Social-STGCNN zara1 cell, retrained from its
-/// recorded config through the trait and the recipe's optimizer, has exactly the recorded
-/// training loss and validation NLL (same initialisation, shuffle, accumulation and SGD steps).
+/// recorded config through the trait and the recipe's optimizer, has the recorded learning rate
+/// exactly and the recorded training loss and validation NLL to float rounding (same
+/// initialisation, shuffle, accumulation and SGD steps). Not bit for bit: MKL picks its GEMM
+/// kernels by CPU, and on an AMD EPYC the loss differed from the recording machine's by 1e-8
+/// (relative); another seed, shuffle or step count moves it by 1e-3 or more.
 #[test]
-fn the_committed_stgcnn_euclidean_zara1_cell_retrains_its_first_epoch_exactly() {
+fn the_committed_stgcnn_euclidean_zara1_cell_retrains_its_first_epoch_to_rounding() {
     let cell = workspace().join("results/cells/stgcnn-euclidean-zara1-s0");
     let read = |path: PathBuf| -> Value {
         serde_json::from_str(&std::fs::read_to_string(&path).expect("committed")).expect("json")
@@ -289,9 +292,11 @@ fn the_committed_stgcnn_euclidean_zara1_cell_retrains_its_first_epoch_exactly() 
     let options = RunOptions { stop_after: Some(1), ..RunOptions::default() };
     train(&config, root.path(), &options).expect("one epoch");
     let epoch = history(root.path())[0].clone();
-    for key in ["lr", "train_loss", "val"] {
-        assert_eq!(epoch[key].as_f64(), recorded[key].as_f64(), "{key}");
-        assert!(epoch[key].as_f64().is_some());
+    assert_eq!(epoch["lr"].as_f64(), recorded["lr"].as_f64(), "lr");
+    assert!(epoch["lr"].as_f64().is_some());
+    for key in ["train_loss", "val"] {
+        let (ours, recorded) = (epoch[key].as_f64().expect(key), recorded[key].as_f64().expect(key));
+        assert!((ours - recorded).abs() <= 1e-6 * recorded.abs(), "{key}: {ours} vs recorded {recorded}");
     }
 }
 
