@@ -1,6 +1,7 @@
 //! Anchors of EigenTrajectory: the centres of a seeded k-means++ clustering of the training
 //! futures' ET coefficients (reference §2.5), and the "Euclidean anchors" of the paper's Table 4
-//! ablation (clustered in coordinate space, then projected into ET space).
+//! ablation (clustered in coordinate space, then projected into ET space), and anchors that stay in
+//! a coordinate frame ([`FrameAnchors`]) for the study of that row.
 //!
 //! ```
 //! use et_anchors::{AnchorParams, Anchors};
@@ -29,7 +30,10 @@ use ndarray::{Array2, ArrayView2, ArrayView3, Axis};
 use rand_xoshiro::Xoshiro256Plus;
 use rand_xoshiro::rand_core::SeedableRng;
 
+mod frame;
 mod lloyd;
+
+pub use frame::{Frame, FrameAnchors};
 
 /// Errors of anchor fitting.
 #[derive(Debug, thiserror::Error)]

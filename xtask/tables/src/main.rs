@@ -10,6 +10,8 @@
 //! libtorch).
 
 #[cfg(feature = "torch")]
+mod anchor_frames;
+#[cfg(feature = "torch")]
 mod bench;
 #[cfg(feature = "torch")]
 mod cells;
@@ -103,6 +105,8 @@ enum Study {
     Patience(patience::Args),
     /// Test the finished SDD cells on every TrajNet test track beside the reference's windows.
     SddTracks(study::SddTracksArgs),
+    /// Score the anchors alone clustered in other frames beside Table 4's two anchor rows.
+    AnchorFrames(anchor_frames::Args),
 }
 
 #[cfg(feature = "torch")]
@@ -165,6 +169,8 @@ fn main() -> anyhow::Result<()> {
         Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::Patience(args) } => patience::run(&args),
+        #[cfg(feature = "torch")]
+        Command::Study { study: Study::AnchorFrames(args) } => anchor_frames::run(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::SddTracks(args) } => study::run_sdd_tracks(&args),
     }

@@ -13,13 +13,12 @@
 
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use et_anchors::{AnchorParams, AnchorSpace, KMeansAlgorithm};
-use et_data::Split;
-use et_model::EtState;
-use et_train::{Space, TrainConfig, load_split};
+use anyhow::Result;
+use et_anchors::KMeansAlgorithm;
+use et_train::Space;
 use serde_json::{Value, json};
 
+use crate::anchor_frames::{AnchorVariant, anchor_scores};
 use crate::cells::{Cell, Variant, parse_kmeans};
 use crate::paper::{SCENES, TABLE4, tolerance};
 use crate::provenance::provenance;
@@ -44,28 +43,9 @@ pub fn anchor_rows(
     kmeans: KMeansAlgorithm,
     limit: Option<usize>,
 ) -> Result<([[f64; 2]; 2], usize)> {
-    let config = TrainConfig { dataset: dataset.into(), seed, ..TrainConfig::default() }.validated()?;
-    let train = load_split(&config, Split::Train, None)?;
-    let val = load_split(&config, Split::Val, None)?;
-    let test = load_split(&config, Split::Test, limit)?;
-    let (obs, fut) = et_data::stack_splits(&[&train, &val]);
-    let params = AnchorParams::new(config.num_samples).seed(seed).algorithm(kmeans);
-    let mut rows = [[0.0; 2]; 2];
-    let mut pedestrians = 0;
-    for (row, space) in rows.iter_mut().zip([AnchorSpace::Euclidean, AnchorSpace::Et]) {
-        let state = EtState::fit_in(obs.view(), fut.view(), config.k, config.static_dist(), &params, space)
-            .with_context(|| format!("{dataset}: fitting {space:?} anchors"))?;
-        let (mut ade, mut fde) = (Vec::new(), Vec::new());
-        for scene in &test.scenes {
-            let pred = state.anchor_futures(scene.obs.view())?;
-            ade.extend(et_metrics::ade(pred.view(), scene.fut.view())?);
-            fde.extend(et_metrics::fde(pred.view(), scene.fut.view())?);
-        }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        *row = [mean(&ade), mean(&fde)];
-        pedestrians = ade.len();
-    }
-    Ok((rows, pedestrians))
+    let (scores, pedestrians) =
+        anchor_scores(dataset, &[AnchorVariant::Projected, AnchorVariant::Et], seed, kmeans, limit)?;
+    Ok(([scores[0], scores[1]], pedestrians))
 }
 
 /// Computes the anchor rows, reads the cells, then prints and (unless `--report-only`) writes
