@@ -337,17 +337,6 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
             eprintln!("{what}");
         }
     };
-    let started = Instant::now();
-    let scale = config.model_scale();
-    let train_data = to_model_units(load_split(config, Split::Train, options.scene_limit)?, scale);
-    let val_data = to_model_units(load_split(config, Split::Val, options.scene_limit)?, scale);
-    phase(format!(
-        "loaded {} train and {} val scenes of {} in {:.1} s",
-        train_data.scenes.len(),
-        val_data.scenes.len(),
-        config.dataset,
-        started.elapsed().as_secs_f64()
-    ));
     let resumed = checkpoint::existing(&dir.join("latest"));
     let record = resumed.as_deref().map(read_record).transpose()?;
     if let (Some(record), Some(snapshot)) = (&record, &resumed) {
@@ -361,7 +350,24 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
                 ),
             });
         }
+        // A finished run (e.g. the first stage of a resumed chain) needs neither data nor model.
+        let summary = summary_of(record, config, 0, 0.0);
+        if summary.finished {
+            phase(format!("{}: already finished after {} epochs", dir.display(), summary.epochs));
+            return Ok(summary);
+        }
     }
+    let started = Instant::now();
+    let scale = config.model_scale();
+    let train_data = to_model_units(load_split(config, Split::Train, options.scene_limit)?, scale);
+    let val_data = to_model_units(load_split(config, Split::Val, options.scene_limit)?, scale);
+    phase(format!(
+        "loaded {} train and {} val scenes of {} in {:.1} s",
+        train_data.scenes.len(),
+        val_data.scenes.len(),
+        config.dataset,
+        started.elapsed().as_secs_f64()
+    ));
     let mut vars = VarStore::new(options.device);
     let data = [&train_data, &val_data];
     match config.space {
@@ -605,17 +611,23 @@ fn run_epochs(
     }
     steps_bar.finish_and_clear();
     bar.finish_and_clear();
+    Ok(summary_of(&record, config, start_epoch, train_seconds))
+}
+
+/// Where the run of `record` stands, `train_seconds` having been spent on its epochs from
+/// `start_epoch` on in this invocation.
+fn summary_of(record: &RunRecord, config: &TrainConfig, start_epoch: usize, train_seconds: f64) -> TrainSummary {
     let epochs = record.epochs_done;
     let trained = epochs.saturating_sub(start_epoch);
     let stopped_early = epochs < config.num_epochs && config.stops_early(epochs, record.best_epoch);
-    Ok(TrainSummary {
+    TrainSummary {
         epochs,
-        best_val: best,
+        best_val: record.best_val.unwrap_or(f64::INFINITY),
         best_epoch: record.best_epoch.unwrap_or(0),
         finished: epochs >= config.num_epochs || stopped_early,
         stopped_early,
         train_seconds_per_epoch: train_seconds / trained.max(1) as f64,
-    })
+    }
 }
 
 /// One epoch of the sequenced regime: one scene per forward, in fixed order; the scene losses of

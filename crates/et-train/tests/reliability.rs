@@ -1,6 +1,6 @@
 //! Bad input to training and loading is an error naming what is wrong, never a panic.
 
-use et_train::{RunOptions, TrainConfig, load_trained, train};
+use et_train::{RunOptions, TrainConfig, TrainSummary, load_trained, train};
 use serde_json::Value;
 
 fn config() -> TrainConfig {
@@ -84,4 +84,35 @@ fn a_prediction_that_is_not_finite_is_an_error_naming_the_cause() {
     let trained = load_trained(&best, tch::Device::Cpu).expect("loads");
     let error = trained.test(Some(2)).expect_err("NaN weights");
     assert!(error.to_string().contains("weights are not finite"), "{error}");
+}
+
+#[test]
+fn a_finished_run_reports_its_end_without_reading_the_data_again() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let data = root.path().join("data");
+    let copy = data.join("zara1");
+    for split in ["train", "val"] {
+        let from = common_data_dir().join("zara1").join(split);
+        std::fs::create_dir_all(copy.join(split)).expect("creates");
+        for entry in std::fs::read_dir(&from).expect("the workspace's zara1 data") {
+            let path = entry.expect("an entry").path();
+            std::fs::copy(&path, copy.join(split).join(path.file_name().expect("a file"))).expect("copies");
+        }
+    }
+    let config = TrainConfig { data_dir: Some(data.display().to_string()), ..config() };
+    let run = root.path().join("run");
+    let first = train(&config, &run, &options(8, None)).expect("trains");
+    assert!(first.finished && first.epochs == 2, "{first:?}");
+    std::fs::remove_dir_all(&data).expect("removes the data");
+    let again = train(&config, &run, &options(8, None)).expect("a finished run needs no data");
+    assert_eq!(again, TrainSummary { train_seconds_per_epoch: 0.0, ..first });
+    // A run with epochs left does need them, and says which.
+    let unfinished = TrainConfig { num_epochs: 3, ..config };
+    let error = train(&unfinished, &root.path().join("other"), &options(8, None)).expect_err("no data");
+    assert!(error.to_string().contains("zara1"), "{error}");
+}
+
+/// The workspace's `data/`.
+fn common_data_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data")
 }
