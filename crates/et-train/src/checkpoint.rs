@@ -283,6 +283,20 @@ mod tests {
     }
 
     #[test]
+    fn an_atomic_write_that_fails_is_this_crate_s_io_error_naming_the_file() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let blocker = root.path().join("a-file");
+        std::fs::write(&blocker, b"not a folder").expect("writes");
+        let target = blocker.join("state.json");
+        match write_file_atomic(&target, b"{}") {
+            Err(Error::Io { path, .. }) => assert!(path.starts_with(&blocker), "{}", path.display()),
+            other => panic!("expected an I/O error under {}, got {other:?}", blocker.display()),
+        }
+        write_file_atomic(&root.path().join("ok.json"), b"{}").expect("a writable folder");
+        assert_eq!(std::fs::read(root.path().join("ok.json")).expect("reads"), b"{}");
+    }
+
+    #[test]
     fn a_save_replaces_the_snapshot_and_an_interrupted_one_falls_back_to_the_previous() {
         let root = tempfile::tempdir().expect("tempdir");
         let dir = root.path().join("latest");

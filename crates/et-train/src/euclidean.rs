@@ -787,8 +787,7 @@ impl EuclideanScene {
         model: &dyn EuclideanModel,
         device: Device,
     ) -> Result<Self> {
-        let (rel_obs, world_rel_fut) = displacements(obs, fut);
-        let rel_obs = rel_obs.to_device(device);
+        let rel_obs = observed_displacements(obs).to_device(device);
         let (graph, rel_fut, frame) = match model.normalised_observation(obs)? {
             Some(NormalisedObservation { input, params }) => {
                 let normalise = |trajs: ndarray::ArrayView3<'_, f64>| {
@@ -797,14 +796,14 @@ impl EuclideanScene {
                 let rel_fut = match fut {
                     // The last observed point is each frame's origin, so the first normalised
                     // displacement starts from 0.
-                    Some(fut) => displacements(normalise(obs)?.view(), Some(normalise(fut)?.view())).1,
+                    Some(fut) => Some(future_displacements(normalise(obs)?.view(), normalise(fut)?.view())),
                     None => None,
                 };
                 let (denorm, origin) = et_model::frame_tensors(&params);
                 let frame = Frames { denorm: denorm.to_device(device), origin: origin.to_device(device) };
                 (Some(input.to_device(device)), rel_fut, Some(frame))
             }
-            None => (model.scene_graph(&rel_obs), world_rel_fut, None),
+            None => (model.scene_graph(&rel_obs), fut.map(|fut| future_displacements(obs, fut)), None),
         };
         Ok(Self {
             obs: positions(obs).to_device(device),
@@ -858,24 +857,35 @@ fn positions(points: ndarray::ArrayView3<f64>) -> Tensor {
     Tensor::from_slice(&values).view([n as i64, t as i64, d as i64])
 }
 
-/// Displacements `p_t − p_{t−1}` over the window, `rel_0 = 0`, as `(T, N, 2)` tensors.
-fn displacements(obs: ndarray::ArrayView3<f64>, fut: Option<ndarray::ArrayView3<f64>>) -> (Tensor, Option<Tensor>) {
-    let (n, t_obs, _) = obs.dim();
-    let rel = |traj: &dyn Fn(usize, usize, usize) -> f64, steps: usize, first_prev: &dyn Fn(usize, usize) -> f64| {
-        let mut out = vec![0f32; steps * n * 2];
-        for t in 0..steps {
-            for p in 0..n {
-                for d in 0..2 {
-                    let prev = if t == 0 { first_prev(p, d) } else { traj(p, t - 1, d) };
-                    out[(t * n + p) * 2 + d] = (traj(p, t, d) - prev) as f32;
-                }
+/// Observed displacements `p_t − p_{t−1}`, `rel_0 = 0`.
+///
+/// # Shapes
+/// `obs`: `(N, T_obs, 2)` → `(T_obs, N, 2)`.
+fn observed_displacements(obs: ndarray::ArrayView3<f64>) -> Tensor {
+    step_differences(obs, obs.slice(ndarray::s![.., 0, ..]))
+}
+
+/// Future displacements, the first from the last observed point.
+///
+/// # Shapes
+/// `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)` → `(T_pred, N, 2)`.
+fn future_displacements(obs: ndarray::ArrayView3<f64>, fut: ndarray::ArrayView3<f64>) -> Tensor {
+    step_differences(fut, obs.slice(ndarray::s![.., obs.shape()[1] - 1, ..]))
+}
+
+/// `traj_t − traj_{t−1}` with `traj_{−1} = before`, as a float32 `(T, N, 2)` tensor.
+fn step_differences(traj: ndarray::ArrayView3<f64>, before: ndarray::ArrayView2<f64>) -> Tensor {
+    let (n, steps, _) = traj.dim();
+    let mut out = vec![0f32; steps * n * 2];
+    for t in 0..steps {
+        for p in 0..n {
+            for d in 0..2 {
+                let prev = if t == 0 { before[[p, d]] } else { traj[[p, t - 1, d]] };
+                out[(t * n + p) * 2 + d] = (traj[[p, t, d]] - prev) as f32;
             }
         }
-        Tensor::from_slice(&out).view([steps as i64, n as i64, 2])
-    };
-    let rel_obs = rel(&|p, t, d| obs[[p, t, d]], t_obs, &|p, d| obs[[p, 0, d]]);
-    let rel_fut = fut.map(|f| rel(&|p, t, d| f[[p, t, d]], f.shape()[1], &|p, d| obs[[p, t_obs - 1, d]]));
-    (rel_obs, rel_fut)
+    }
+    Tensor::from_slice(&out).view([steps as i64, n as i64, 2])
 }
 
 /// The groups of the original's scene accumulation (euclidean-baselines.md §0.4) over `n`
