@@ -20,7 +20,7 @@ use tch::{Kind, Tensor};
 
 /// The three terms and their sum.
 pub struct EtLoss {
-    /// `coeff + ade + fde`. The reference replaces a NaN total by 0; check [`EtLoss::is_nan`]
+    /// `coeff + ade + fde` (or [weighted](EtLoss::weighted)). The reference replaces a NaN total by 0; check [`EtLoss::is_nan`]
     /// and skip the backward pass, which contributes the same zero gradient.
     pub total: Tensor,
     /// `mean_n min_s ‖ĉ − c‖₂` in normalised units.
@@ -35,6 +35,46 @@ impl EtLoss {
     /// Whether the total is NaN (the reference's guard then uses 0).
     pub fn is_nan(&self) -> bool {
         self.total.double_value(&[]).is_nan()
+    }
+
+    /// The same terms with the total re-weighted; the reference's weights leave it untouched.
+    pub fn weighted(self, weights: &LossWeights) -> Self {
+        if *weights == LossWeights::default() {
+            return self;
+        }
+        let total = &self.coeff * weights.coeff + &self.ade * weights.ade + &self.fde * weights.fde;
+        Self { total, ..self }
+    }
+}
+
+/// Weights of the three terms in `L = w·L_coeff + α·L_dist + β·L_end` (the paper's Eq. 10 with
+/// α = β = 1, and the coefficient term's own weight, 1 in the paper and the reference code).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossWeights {
+    /// Of `L_coeff`.
+    pub coeff: f64,
+    /// Of `L_dist` (the ADE term), the paper's α.
+    pub ade: f64,
+    /// Of `L_end` (the FDE term), the paper's β.
+    pub fde: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self { coeff: 1.0, ade: 1.0, fde: 1.0 }
+    }
+}
+
+impl LossWeights {
+    /// Why these weights cannot train, if they cannot: each finite and non-negative, and some
+    /// weight on a term of the predicted paths (the coefficient term alone never sees them).
+    pub fn problem(&self) -> Option<String> {
+        let all = [("coeff", self.coeff), ("ade", self.ade), ("fde", self.fde)];
+        if let Some((name, w)) = all.iter().find(|(_, w)| !(w.is_finite() && *w >= 0.0)) {
+            return Some(format!("loss weight {name} = {w}: expected a finite number ≥ 0"));
+        }
+        (self.ade + self.fde == 0.0).then(|| "loss weights: ade and fde cannot both be 0".into())
     }
 }
 

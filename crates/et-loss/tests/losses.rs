@@ -1,6 +1,6 @@
 //! Losses on hand-computed cases.
 
-use et_loss::{bivariate_nll, et_loss};
+use et_loss::{LossWeights, bivariate_nll, et_loss};
 use tch::{Kind, Tensor};
 
 fn t(values: &[f32], shape: &[i64]) -> Tensor {
@@ -24,6 +24,33 @@ fn each_term_takes_its_own_best_sample() {
     assert!((v(&loss.ade) - 0.9).abs() < 1e-6);
     assert!((v(&loss.fde) - 1.0).abs() < 1e-6);
     assert!((v(&loss.total) - 3.9).abs() < 1e-6);
+}
+
+#[test]
+fn weights_scale_each_term_of_the_total_and_keep_the_terms() {
+    // The case above: coeff 2, ade 0.9, fde 1.0.
+    let gt = t(&[0.0, 0.0, 1.0, 0.0], &[1, 2, 2]);
+    let pred = t(&[0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.8], &[2, 1, 2, 2]);
+    let (c_gt, c_hat) = (t(&[0.0, 0.0], &[2, 1]), t(&[3.0, 0.0, 4.0, 2.0], &[2, 1, 2]));
+    let v = |x: &Tensor| x.double_value(&[]);
+    let weighted = et_loss(&c_hat, &c_gt, &pred, &gt).weighted(&LossWeights { coeff: 0.0, ade: 2.0, fde: 0.5 });
+    assert!((v(&weighted.total) - (2.0 * 0.9 + 0.5 * 1.0)).abs() < 1e-6, "{}", v(&weighted.total));
+    assert!((v(&weighted.coeff) - 2.0).abs() < 1e-6, "the logged term stays unweighted");
+    let reference = et_loss(&c_hat, &c_gt, &pred, &gt).weighted(&LossWeights::default());
+    assert!((v(&reference.total) - 3.9).abs() < 1e-6);
+}
+
+#[test]
+fn weights_that_cannot_train_are_named() {
+    let bad = [
+        LossWeights { coeff: -1.0, ..LossWeights::default() },
+        LossWeights { ade: f64::NAN, ..LossWeights::default() },
+        LossWeights { coeff: 1.0, ade: 0.0, fde: 0.0 },
+    ];
+    for weights in bad {
+        assert!(weights.problem().is_some(), "{weights:?} passed");
+    }
+    assert_eq!(LossWeights { coeff: 0.0, ..LossWeights::default() }.problem(), None);
 }
 
 #[test]

@@ -55,8 +55,7 @@ fn et_backbone_group(c: &mut Criterion, config: &TrainConfig, state: EtState, sc
         b.iter(|| {
             let groups = collated_batches(&sizes, &order, config.batch_size, false);
             let batches = prepare_collated(&model, &batches, &groups);
-            train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3, &ProgressBar::hidden())
-                .expect("epoch")
+            train_collated_epoch(&model, &mut optimizer, &batches, config, 1e-3, &ProgressBar::hidden()).expect("epoch")
         })
     });
     group.bench_function("backbone forward only, train mode", |b| {

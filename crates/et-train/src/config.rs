@@ -258,6 +258,10 @@ pub struct TrainConfig {
     /// unset is linfa's, with which every committed cell was fitted.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kmeans: Option<et_anchors::KMeansAlgorithm>,
+    /// ET space only: the weights of the loss's three terms (`{"coeff": w, "ade": α, "fde": β}`);
+    /// unset is the reference's, all 1. A study option (docs/ablations.md), not the method's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_weights: Option<et_loss::LossWeights>,
 }
 
 impl Default for TrainConfig {
@@ -297,6 +301,7 @@ impl Default for TrainConfig {
             input: None,
             agentformer: None,
             kmeans: None,
+            loss_weights: None,
             patience: None,
             model_scale: None,
         }
@@ -375,6 +380,14 @@ impl TrainConfig {
                 return bad(format!("backbone sizes are for {:?} but baseline is {:?}", backbone.name(), entry.name));
             }
             backbone.validate(self.k as i64).map_err(|e| Error::Config(e.to_string()))?;
+        }
+        if let Some(weights) = &self.loss_weights {
+            if self.space != Space::Et {
+                return bad("loss_weights weigh the ET loss's terms; the Euclidean models have their own losses".into());
+            }
+            if let Some(problem) = weights.problem() {
+                return bad(problem);
+            }
         }
         if self.space == Space::Euclidean {
             crate::euclidean::recipe_of(&self)?;

@@ -294,8 +294,8 @@ impl Learner for EtLearner {
                     )));
                 }
                 let batches = prepare_collated(&self.model, scenes, &groups);
-                let clip = self.config.clip_grad;
-                let means = train_collated_epoch(&self.model, &mut self.optimizer, &batches, clip, lr, progress)?;
+                let means =
+                    train_collated_epoch(&self.model, &mut self.optimizer, &batches, &self.config, lr, progress)?;
                 Ok(EpochLoss { means, steps: batches.len() })
             }
         }
@@ -632,7 +632,8 @@ fn summary_of(record: &RunRecord, config: &TrainConfig, start_epoch: usize, trai
 
 /// One epoch of the sequenced regime: one scene per forward, in fixed order; the scene losses of
 /// each group of `batch_size` scenes (and of the final, shorter group) are summed, divided by
-/// `batch_size`, and give one clipped AdamW step. Returns the mean scene loss and terms.
+/// `batch_size`, and give one clipped AdamW step on the config's loss weights. Returns the mean
+/// scene loss and terms.
 pub fn train_epoch(
     model: &EigenTrajectory,
     optimizer: &mut dyn Optimizer,
@@ -645,9 +646,10 @@ pub fn train_epoch(
     let mut group: Option<Tensor> = None;
     restart(progress, batches.len());
     optimizer.zero_grad();
+    let weights = config.loss_weights.unwrap_or_default();
     for (i, batch) in batches.iter().enumerate() {
         progress.inc(1);
-        let loss = model.training_loss(batch, true)?;
+        let loss = model.training_loss(batch, true)?.weighted(&weights);
         // The reference's NaN guard: a NaN scene loss counts as 0, i.e. adds no gradient.
         if add_et_loss(&mut sums, &loss) {
             group = Some(match group.take() {
@@ -671,27 +673,29 @@ pub fn train_epoch(
 }
 
 /// One epoch of the collated regime: one forward and one clipped AdamW step per batch of whole
-/// scenes, on the batch's mean pedestrian loss. A NaN batch loss adds no gradient (the
+/// scenes, on the batch's mean pedestrian loss (with the config's loss weights and clipping). A
+/// NaN batch loss adds no gradient (the
 /// reference's guard replaces it by 0), and the step is still taken, as in [`train_epoch`].
 /// Returns the mean batch loss and terms.
 pub fn train_collated_epoch(
     model: &EigenTrajectory,
     optimizer: &mut dyn Optimizer,
     batches: &[PreparedBatch],
-    clip_grad: Option<f64>,
+    config: &TrainConfig,
     lr: f64,
     progress: &ProgressBar,
 ) -> Result<LossMeans> {
     let mut sums = [0.0; 4];
+    let weights = config.loss_weights.unwrap_or_default();
     restart(progress, batches.len());
     for batch in batches {
         progress.inc(1);
         optimizer.zero_grad();
-        let loss = model.training_loss(batch, true)?;
+        let loss = model.training_loss(batch, true)?.weighted(&weights);
         if add_et_loss(&mut sums, &loss) {
             loss.total.backward();
         }
-        if let Some(max_norm) = clip_grad {
+        if let Some(max_norm) = config.clip_grad {
             optimizer.clip_grad_norm(max_norm);
         }
         optimizer.step(lr);

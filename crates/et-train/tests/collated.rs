@@ -119,8 +119,7 @@ fn a_batch_is_whole_scenes_centred_together_and_gets_one_step() {
     let mut optimizer = Counting { inner: adamw, steps: 0, zeroed: 0 };
     let before: f64 = vars.variables().values().map(|v| v.abs().sum(tch::Kind::Double).double_value(&[])).sum();
     let progress = indicatif::ProgressBar::hidden();
-    let means =
-        train_collated_epoch(&model, &mut optimizer, &batches, config.clip_grad, 1e-3, &progress).expect("epoch");
+    let means = train_collated_epoch(&model, &mut optimizer, &batches, &config, 1e-3, &progress).expect("epoch");
     // The within-epoch bar counts every forward of the epoch.
     assert_eq!((progress.position(), progress.length()), (batches.len() as u64, Some(batches.len() as u64)));
     let mean = means.total;

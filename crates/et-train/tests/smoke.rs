@@ -162,3 +162,33 @@ fn without_anchors_every_prediction_starts_from_zero() {
     let first = scene.pred.index_axis(ndarray::Axis(0), 0);
     assert!((1..20).all(|s| scene.pred.index_axis(ndarray::Axis(0), s) != first), "samples collapsed");
 }
+
+/// The first epoch's logged loss and terms of a run in `dir`.
+fn first_epoch(dir: &Path) -> (f64, [f64; 3]) {
+    let text = std::fs::read_to_string(dir.join("latest/state.json")).expect("state written");
+    let state: Value = serde_json::from_str(&text).expect("json");
+    let epoch = &state["history"][0];
+    let term = |name: &str| epoch["train_terms"][name].as_f64().expect("a term");
+    (epoch["train_loss"].as_f64().expect("a loss"), [term("coeff"), term("ade"), term("fde")])
+}
+
+#[test]
+fn loss_weights_reach_the_gradient_and_the_log_keeps_every_term() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let weights = et_loss::LossWeights { coeff: 0.0, ade: 1.0, fde: 2.0 };
+    let runs = [(None, "reference"), (Some(weights), "weighted")].map(|(loss_weights, name)| {
+        let config = TrainConfig { num_epochs: 1, loss_weights, ..config() };
+        let dir = root.path().join(name);
+        train(&config, &dir, &options(None)).expect("trains");
+        (first_epoch(&dir), std::fs::read(dir.join("latest/weights.safetensors")).expect("weights"))
+    });
+    let [((reference, terms), reference_weights), ((weighted, weighted_terms), trained_weights)] = runs;
+    assert!((reference - terms.iter().sum::<f64>()).abs() < 1e-6 * reference, "{reference} vs {terms:?}");
+    let expected = weighted_terms[1] + 2.0 * weighted_terms[2];
+    assert!((weighted - expected).abs() < 1e-6 * expected, "{weighted} vs {weighted_terms:?}");
+    assert!(weighted_terms[0] > 0.0, "the unweighted coefficient term is still logged");
+    assert_ne!(reference_weights, trained_weights, "the weights changed the training");
+    let euclidean = TrainConfig { space: et_train::Space::Euclidean, loss_weights: Some(weights), ..config() };
+    let error = euclidean.validated().expect_err("the Euclidean models have their own losses").to_string();
+    assert!(error.contains("loss_weights"), "{error}");
+}

@@ -101,6 +101,8 @@ enum Study {
     Epochs(study::EpochsArgs),
     /// Train an ET cell again under another batching regime and test it beside the cell.
     Batching(study::BatchingArgs),
+    /// Train a finished cell again with some config keys changed and test it beside the cell.
+    Retrain(study::RetrainArgs),
     /// Replay early stopping on the finished cells' validation histories.
     Patience(patience::Args),
     /// Test the finished SDD cells on every TrajNet test track beside the reference's windows.
@@ -167,6 +169,8 @@ fn main() -> anyhow::Result<()> {
         Command::Study { study: Study::Epochs(args) } => study::run_epochs(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::Batching(args) } => study::run_batching(&args),
+        #[cfg(feature = "torch")]
+        Command::Study { study: Study::Retrain(args) } => study::run_retrain(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::Patience(args) } => patience::run(&args),
         #[cfg(feature = "torch")]

@@ -5,6 +5,7 @@
 //!   `--from` on is tested. It measures how far the single selected checkpoint that a paper
 //!   reports could lie from a run's typical epoch.
 //! - `batching`: an ET cell trained again under another batching regime, beside the cell.
+//! - `retrain`: a cell trained again with some config keys changed (`--set`), beside the cell.
 //! - `sdd-tracks`: the finished SDD cells tested on every TrajNet test track (windows of at least
 //!   one pedestrian) beside the reference's windows of at least two, which keep fewer tracks.
 
@@ -12,7 +13,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{Batching, RunOptions, Space, TrainConfig, load_trained, train};
+use et_train::{RunOptions, Space, TrainConfig, load_trained, train};
 use serde_json::{Value, json};
 
 use crate::provenance::{invocation, provenance};
@@ -194,20 +195,77 @@ pub struct BatchingArgs {
 }
 
 pub fn run_batching(args: &BatchingArgs) -> Result<()> {
-    let started = std::time::Instant::now();
-    let (cell, mut config) = read_cell(&args.out_dir, &args.cell)?;
+    let (_, config) = read_cell(&args.out_dir, &args.cell)?;
     if config.space != Space::Et {
         bail!("{}: batching regimes apply to ET-space cells", args.cell);
     }
-    let batching = if args.batching == "collated" { Batching::Collated } else { Batching::Sequenced };
-    config.batching = Some(batching);
-    let name = format!("{}-{}", args.cell, args.batching);
+    let retrain = RetrainArgs {
+        cell: args.cell.clone(),
+        set: json!({"batching": args.batching}).to_string(),
+        name: args.batching.clone(),
+        out_dir: args.out_dir.clone(),
+        runs_dir: args.runs_dir.clone(),
+        state_cache: crate::cells::STATE_CACHE.into(),
+    };
+    retrain_study("batching", &retrain)
+}
+
+/// Options of `cargo xtask study retrain`.
+#[derive(clap::Args)]
+pub struct RetrainArgs {
+    /// The finished cell to train again, e.g. `sgcn-et-noanchors-univ-s0-p20`.
+    #[arg(long)]
+    cell: String,
+    /// What to change, as a JSON object whose keys replace the cell config's, e.g.
+    /// `{"loss_weights": {"coeff": 0, "ade": 1, "fde": 1}}`.
+    #[arg(long)]
+    set: String,
+    /// The variant's name: its run is `<runs_dir>/<cell>-<name>`, its study
+    /// `<out_dir>/studies/retrain-<cell>-<name>.json`.
+    #[arg(long)]
+    name: String,
+    /// Where the cells are and the study goes.
+    #[arg(long, default_value = "results")]
+    out_dir: PathBuf,
+    /// Where the run is trained (resumable, not committed).
+    #[arg(long, default_value = "runs/studies")]
+    runs_dir: PathBuf,
+    /// Where fitted ET states are cached (shared with the cells).
+    #[arg(long, default_value = crate::cells::STATE_CACHE)]
+    state_cache: PathBuf,
+}
+
+pub fn run_retrain(args: &RetrainArgs) -> Result<()> {
+    retrain_study("retrain", args)
+}
+
+/// Trains `args.cell` again with `args.set` merged into its config (resuming), tests the selected
+/// checkpoint and writes `<out_dir>/studies/<study>-<cell>-<name>.json` beside the cell's metrics.
+fn retrain_study(study: &str, args: &RetrainArgs) -> Result<()> {
+    if args.name.is_empty() || !args.name.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-') {
+        bail!("--name {:?}: expected lowercase letters, digits and dashes", args.name);
+    }
+    let changes: Value = serde_json::from_str(&args.set).with_context(|| format!("--set {:?}: not JSON", args.set))?;
+    let Value::Object(changes_map) = &changes else {
+        bail!("--set {:?}: expected a JSON object of config keys", args.set);
+    };
+    let (cell, config) = read_cell(&args.out_dir, &args.cell)?;
+    let mut merged = serde_json::to_value(&config)?;
+    for (key, value) in changes_map {
+        merged[key] = value.clone();
+    }
+    let config: TrainConfig = serde_json::from_value(merged)
+        .with_context(|| format!("--set {}: not a training config once merged into {}'s", args.set, args.cell))?;
+    let config = config.validated().with_context(|| format!("--set {}", args.set))?;
+    let name = format!("{}-{}", args.cell, args.name);
+    let path = args.out_dir.join("studies").join(format!("{study}-{name}.json"));
+    let started = std::time::Instant::now();
     let dir = args.runs_dir.join(&name);
     eprintln!("{name}: training {} epochs in {} (resumes if interrupted)", config.num_epochs, dir.display());
     let options = RunOptions {
         progress: true,
         provenance: invocation(),
-        state_cache: Some(crate::cells::STATE_CACHE.into()),
+        state_cache: Some(args.state_cache.clone()),
         ..RunOptions::default()
     };
     let summary = train(&config, &dir, &options)?;
@@ -218,11 +276,11 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
     let latest: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("latest/state.json"))?)?;
     let history = latest["history"].as_array().cloned().unwrap_or_default();
     let mean_of = |key: &str| history.iter().filter_map(|h| h[key].as_f64()).sum::<f64>() / history.len().max(1) as f64;
-    let study = json!({
+    let record = json!({
         "cell": args.cell,
-        "batching": args.batching,
+        "set": changes,
         "this": {"ade": metrics.ade, "fde": metrics.fde, "tcc": metrics.tcc, "col": metrics.col,
-            "best_epoch": summary.best_epoch, "best_val": summary.best_val,
+            "best_epoch": summary.best_epoch, "best_val": summary.best_val, "epochs": summary.epochs,
             "train_seconds_per_epoch": mean_of("train_seconds"), "steps_per_epoch": mean_of("steps")},
         "cell_metrics": {"ade": cell["ade"], "fde": cell["fde"], "tcc": cell["tcc"], "col": cell["col"],
             "best_epoch": cell["best_epoch"], "best_val": cell["best_val"],
@@ -231,15 +289,15 @@ pub fn run_batching(args: &BatchingArgs) -> Result<()> {
         "trained_by": latest["invocations"],
         "provenance": provenance(started.elapsed().as_secs_f64(), json!({})),
     });
-    let path = args.out_dir.join("studies").join(format!("batching-{name}.json"));
-    write_file_atomic(&path, serde_json::to_string_pretty(&study)?.as_bytes())?;
+    write_file_atomic(&path, serde_json::to_string_pretty(&record)?.as_bytes())?;
     println!(
-        "{name}: ADE {:.3} FDE {:.3} (cell {:.3} / {:.3}), best epoch {}, {:.2} s per epoch → {}",
+        "{name}: ADE {:.3} FDE {:.3} (cell {:.3} / {:.3}), best epoch {} of {}, {:.2} s per epoch → {}",
         metrics.ade,
         metrics.fde,
         cell["ade"].as_f64().unwrap_or(f64::NAN),
         cell["fde"].as_f64().unwrap_or(f64::NAN),
         summary.best_epoch,
+        summary.epochs,
         mean_of("train_seconds"),
         path.display()
     );
@@ -317,6 +375,52 @@ pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cells folder holding one finished-looking ET-STGCNN zara1 cell whose recipe is 1 epoch.
+    fn one_epoch_cell() -> (tempfile::TempDir, &'static str) {
+        let root = tempfile::tempdir().expect("tempdir");
+        let name = "stgcnn-et-zara1-s5";
+        let config = TrainConfig { dataset: "zara1".into(), num_epochs: 1, seed: 5, ..TrainConfig::default() };
+        let record = json!({"config": config, "ade": 0.5, "fde": 1.0, "best_epoch": 0});
+        let dir = root.path().join("cells").join(name);
+        std::fs::create_dir_all(&dir).expect("creates");
+        std::fs::write(dir.join("cell.json"), record.to_string()).expect("writes");
+        (root, name)
+    }
+
+    fn retrain_args(root: &std::path::Path, cell: &str, set: &str, name: &str) -> RetrainArgs {
+        RetrainArgs {
+            cell: cell.into(),
+            set: set.into(),
+            name: name.into(),
+            out_dir: root.to_path_buf(),
+            runs_dir: root.join("runs"),
+            state_cache: root.join("cache"),
+        }
+    }
+
+    #[test]
+    fn a_retrained_cell_records_its_change_beside_the_cell_and_bad_changes_are_refused() {
+        let (root, cell) = one_epoch_cell();
+        let refused = [
+            (r#"{"loss_weights": {"coeff": 0, "ade": 1, "fde": 1}}"#, "Bad Name", "--name"),
+            ("[1, 2]", "x", "JSON object"),
+            (r#"{"los_weights": {}}"#, "x", "los_weights"),
+            (r#"{"loss_weights": {"coeff": -1, "ade": 1, "fde": 1}}"#, "x", "coeff"),
+        ];
+        for (set, name, expected) in refused {
+            let error = run_retrain(&retrain_args(root.path(), cell, set, name)).expect_err(set);
+            assert!(format!("{error:#}").contains(expected), "{set}: {error:#}");
+        }
+        let set = r#"{"loss_weights": {"coeff": 0.0, "ade": 1.0, "fde": 1.0}}"#;
+        run_retrain(&retrain_args(root.path(), cell, set, "no-coeff")).expect("trains and tests");
+        let path = root.path().join("studies").join(format!("retrain-{cell}-no-coeff.json"));
+        let study: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("written")).expect("json");
+        assert_eq!(study["set"], serde_json::from_str::<Value>(set).expect("json"));
+        assert_eq!(study["config"]["loss_weights"]["coeff"], 0.0);
+        assert_eq!(study["cell_metrics"]["fde"], 1.0);
+        assert!(study["this"]["fde"].as_f64().is_some_and(|f| f > 0.0 && f != 1.0), "{}", study["this"]);
+    }
 
     #[test]
     fn spearman_is_one_for_monotone_and_minus_one_for_reversed_pairs() {
