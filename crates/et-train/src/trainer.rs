@@ -595,7 +595,11 @@ fn run_epochs(
         let terms: Vec<String> = means.terms.iter().map(|(name, value)| format!("{name} {value:.4}")).collect();
         let line = format!(
             "loss {loss:.4} ({})  {metric} {val:.4}{}  best {best:.4} (epoch {})  {seconds:.1} s + {val_seconds:.1} s",
-            terms.join(" + "),
+            match config.loss_weights.filter(|w| *w != et_loss::LossWeights::default()) {
+                // The terms stay unweighted in the log, so they no longer add up to the loss.
+                Some(w) => format!("weights coeff {} ade {} fde {}: {}", w.coeff, w.ade, w.fde, terms.join(", ")),
+                None => terms.join(" + "),
+            },
             match (config.space, config.dataset()) {
                 (Space::Et, d) if config.model_scale() == 1.0 => format!(" {}", d.unit()),
                 (Space::Et, d) => format!(" {} ÷ {}", d.unit(), config.model_scale()),
