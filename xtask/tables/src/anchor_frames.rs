@@ -252,7 +252,7 @@ fn report(args: &Args, scores: &[Vec<[f64; 2]>]) -> String {
          Each variant's 20 anchors are fitted on train + val (y-mirrored, seed {}, {} k-means, 10 runs \
          unless said), moving and static pedestrians each with their own anchors unless pooled, and \
          scored with zero correction on every test pedestrian.\n\n\
-         | anchors |{heading}{} \n|---|{}\n",
+         | anchors |{heading}{}\n|---|{}\n",
         args.seed,
         args.kmeans.name(),
         if all_scenes { " AVG |" } else { "" },
