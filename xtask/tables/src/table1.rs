@@ -16,7 +16,7 @@ use et_descriptor::{
 use ndarray::Array3;
 use serde_json::{Value, json};
 
-use crate::provenance::provenance;
+use crate::provenance::{elapsed_s, provenance};
 use et_fs::write_file_atomic;
 
 /// How the curve descriptors are fitted.
@@ -192,7 +192,6 @@ fn official_cell(
 
 /// Runs the reproduction, prints the table beside the paper and writes the results files.
 pub fn run(args: &Args) -> Result<()> {
-    let start = Instant::now();
     let data_dir = args.data_dir.clone().unwrap_or_else(et_data::default_data_root);
     let datasets: Vec<Dataset> = args.datasets.iter().map(|d| d.parse()).collect::<Result<_, _>>()?;
     if let Some(d) = datasets.iter().find(|d| !Dataset::ETH_UCY.contains(d)) {
@@ -229,7 +228,7 @@ pub fn run(args: &Args) -> Result<()> {
             Value::Object(cells.iter().map(|(l, c)| (l.clone(), cell_json(*c))).collect())))
             .collect::<serde_json::Map<_, _>>(),
         "average": labels.iter().map(|l| (l.clone(), cell_json(average(l)))).collect::<serde_json::Map<_, _>>(),
-        "provenance": provenance(start.elapsed().as_secs_f64(), json!({
+        "provenance": provenance(elapsed_s(), json!({
             "iterations": (args.fit == Fit::Official).then_some(args.iterations),
             "official_fit_seconds": (args.fit == Fit::Official)
                 .then(|| *FIT_SECONDS.lock().unwrap_or_else(std::sync::PoisonError::into_inner)),
