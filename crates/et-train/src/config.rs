@@ -151,6 +151,34 @@ pub enum InputSpace {
     Et,
 }
 
+/// The frame of the ET-input model's Gaussian head ([`TrainConfig::output_frame`]): what its
+/// future displacements are measured in. Each frame has its origin at the last observed point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputFrame {
+    /// The descriptor's own normalisation per group: heading on +x, the moving group scaled by
+    /// 1 / speed — the frame the ET input is computed in.
+    #[default]
+    Descriptor,
+    /// Heading on +x, in metres: the NLL is the world NLL of the rotated Gaussian.
+    Heading,
+    /// World axes, in metres: the original's output, with no heading in the input to place it.
+    World,
+}
+
+impl OutputFrame {
+    /// Each pedestrian's frame of this kind, from the descriptor's normalisation of it.
+    pub fn of_descriptor(self, params: &mut [et_descriptor::NormParams]) {
+        for p in params {
+            match self {
+                Self::Descriptor => {}
+                Self::Heading => p.scale = 1.0,
+                Self::World => (p.cos, p.sin, p.scale) = (1.0, 0.0, 1.0),
+            }
+        }
+    }
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
 /// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -250,6 +278,10 @@ pub struct TrainConfig {
     /// trajectory", built for `baseline: sgcn`; docs/ablations.md).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input: Option<InputSpace>,
+    /// With `"input": "et"` only: the frame of the Gaussian head's displacements
+    /// ([`OutputFrame`]; unset: `"descriptor"`, with which the Table 4 cells were trained).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub output_frame: Option<OutputFrame>,
     /// The Euclidean AgentFormer's stage and its §7 reductions ([`AgentformerRun`]); only with
     /// `baseline: agentformer` in Euclidean space, where unset is stage 1 without reductions.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -299,6 +331,7 @@ impl Default for TrainConfig {
             backbone: None,
             anchors: None,
             input: None,
+            output_frame: None,
             agentformer: None,
             kmeans: None,
             loss_weights: None,
@@ -405,6 +438,9 @@ impl TrainConfig {
                 return bad("the agentformer section is for baseline agentformer in Euclidean space".into());
             }
             _ => {}
+        }
+        if self.output_frame.is_some() && !self.et_input() {
+            return bad("output_frame is the frame of the ET-input model's output: it needs \"input\": \"et\"".into());
         }
         if self.et_input() {
             let built = self.space == Space::Euclidean

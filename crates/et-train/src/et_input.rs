@@ -14,7 +14,7 @@ use et_model::{EtState, Observed, backbone_input};
 use et_sgcn::EtSgcn;
 use tch::{Tensor, nn};
 
-use crate::config::TrainConfig;
+use crate::config::{OutputFrame, TrainConfig};
 use crate::error::{Error, Result};
 use crate::euclidean::{EuclideanModel, EuclideanScene, NormalisedObservation};
 
@@ -26,6 +26,7 @@ const GAUSSIAN_PARAMS: i64 = 5;
 struct EtInputSgcn {
     net: EtSgcn,
     state: EtState,
+    output_frame: OutputFrame,
 }
 
 /// The model of a validated `"input": "et"` config on `state` (fitted on train + val, as every ET
@@ -42,7 +43,7 @@ pub(crate) fn build(path: &nn::Path, config: &TrainConfig, state: EtState) -> Re
         return Err(Error::Config(format!("the ET state has rank {}, the config k = {}", state.k(), config.k)));
     }
     let net = EtSgcn::with_head(path, config.k as i64, config.pred_len as i64, GAUSSIAN_PARAMS, &sizes);
-    Ok(Box::new(EtInputSgcn { net, state }))
+    Ok(Box::new(EtInputSgcn { net, state, output_frame: config.output_frame.unwrap_or_default() }))
 }
 
 impl EuclideanModel for EtInputSgcn {
@@ -50,9 +51,10 @@ impl EuclideanModel for EtInputSgcn {
         "sgcn"
     }
 
-    /// The method's input and each pedestrian's frame, from its group's descriptor.
+    /// The method's input and each pedestrian's output frame, from its group's descriptor.
     fn normalised_observation(&self, obs: ndarray::ArrayView3<f64>) -> Result<Option<NormalisedObservation>> {
-        let Observed { coeffs, params, .. } = self.state.observe(obs)?;
+        let Observed { coeffs, mut params, .. } = self.state.observe(obs)?;
+        self.output_frame.of_descriptor(&mut params);
         let last_obs = obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).to_owned();
         Ok(Some(NormalisedObservation { input: backbone_input(&coeffs, &last_obs), params }))
     }

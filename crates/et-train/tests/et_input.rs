@@ -1,7 +1,7 @@
 //! Table 4's "+ Observed trajectory" (`"input": "et"`, docs/ablations.md): the original SGCN's
 //! Gaussian output on the ET input. It trains deterministically and resumes exactly through the
 //! Euclidean trainer with the ET state fitted as an ET cell's, its scenes' targets are the future
-//! displacements in each pedestrian's normalised frame, its samples come back to world
+//! displacements in each pedestrian's output frame (normalised, rotated or world), its samples come back to world
 //! coordinates (an overfitted model beats constant velocity on its scenes), and the key is
 //! refused where it is not built.
 
@@ -9,8 +9,8 @@ use et_anchors::AnchorParams;
 use et_data::Split;
 use et_model::EtState;
 use et_train::{
-    EuclideanScene, InputSpace, RunOptions, Space, TrainConfig, build_euclidean, et_state_json, load_split,
-    load_trained, train,
+    EuclideanScene, InputSpace, OutputFrame, RunOptions, Space, TrainConfig, build_euclidean, et_state_json,
+    load_split, load_trained, train,
 };
 use serde_json::Value;
 use tch::{Device, Kind, Tensor};
@@ -64,24 +64,52 @@ fn the_et_input_sgcn_trains_deterministically_resumes_exactly_and_keeps_the_et_c
 }
 
 #[test]
-fn its_targets_are_the_future_displacements_in_each_pedestrians_normalised_frame() {
-    let config = et_input_sgcn(1).validated().expect("valid");
-    let state = fitted_state(&config, 6);
-    let vars = tch::nn::VarStore::new(Device::Cpu);
-    let model = build_euclidean(&config, &vars, Some(state.clone())).expect("builds");
-    let data = load_split(&config, Split::Train, Some(6)).expect("loads");
-    for scene in &data.scenes {
-        let converted = EuclideanScene::new(scene, model.as_ref(), Device::Cpu).expect("converts");
-        let observed = state.observe(scene.obs.view()).expect("observes");
-        let expected = et_descriptor::normalize(scene.fut.view(), &observed.params).expect("normalises");
-        // Accumulated from each frame's origin, the displacements are the normalised future.
-        let rel = converted.rel_fut().expect("future").to_kind(Kind::Double);
-        let accumulated = rel.cumsum(0, Kind::Double).permute([1, 0, 2]);
-        let (n, t) = (scene.num_peds() as i64, config.pred_len as i64);
-        let expected = Tensor::from_slice(expected.as_slice().expect("contiguous")).view([n, t, 2]);
-        let error = (accumulated - &expected).abs().max().double_value(&[]);
-        assert!(error < 1e-4, "largest deviation {error}");
-        assert_eq!(converted.graph().expect("the ET input").size(), [config.k as i64 + 2, n]);
+fn its_targets_are_the_future_displacements_in_each_pedestrians_output_frame() {
+    let data = load_split(&et_input_sgcn(1), Split::Train, Some(6)).expect("loads");
+    let baseline = TrainConfig::euclidean("zara1", "sgcn").expect("recipe").validated().expect("valid");
+    let baseline_vars = tch::nn::VarStore::new(Device::Cpu);
+    let baseline_model = build_euclidean(&baseline, &baseline_vars, None).expect("builds");
+    for frame in [None, Some(OutputFrame::Descriptor), Some(OutputFrame::Heading), Some(OutputFrame::World)] {
+        let config = TrainConfig { output_frame: frame, ..et_input_sgcn(1) }.validated().expect("valid");
+        let state = fitted_state(&config, 6);
+        let vars = tch::nn::VarStore::new(Device::Cpu);
+        let model = build_euclidean(&config, &vars, Some(state.clone())).expect("builds");
+        let mut turned: f64 = 0.0;
+        for scene in &data.scenes {
+            let converted = EuclideanScene::new(scene, model.as_ref(), Device::Cpu).expect("converts");
+            let (n, t) = (scene.num_peds() as i64, config.pred_len as i64);
+            let rel = converted.rel_fut().expect("future").to_kind(Kind::Double);
+            let world = EuclideanScene::new(scene, baseline_model.as_ref(), Device::Cpu).expect("converts");
+            let world_rel = world.rel_fut().expect("future").to_kind(Kind::Double);
+            let largest = |a: Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+            match frame {
+                None | Some(OutputFrame::Descriptor) => {
+                    // Accumulated from each frame's origin, the displacements are the normalised future.
+                    let observed = state.observe(scene.obs.view()).expect("observes");
+                    let expected = et_descriptor::normalize(scene.fut.view(), &observed.params).expect("normalises");
+                    let expected = Tensor::from_slice(expected.as_slice().expect("contiguous")).view([n, t, 2]);
+                    let error = largest(rel.cumsum(0, Kind::Double).permute([1, 0, 2]), &expected);
+                    assert!(error < 1e-4, "largest deviation {error}");
+                }
+                // A rotation: each step as long as in the world.
+                Some(OutputFrame::Heading) => {
+                    let norms = |r: &Tensor| r.square().sum_dim_intlist(-1, false, Kind::Double).sqrt();
+                    let error = largest(norms(&rel), &norms(&world_rel));
+                    assert!(error < 1e-4, "step lengths differ by {error}");
+                    turned = turned.max(largest(rel.shallow_clone(), &world_rel));
+                }
+                // The original's own targets.
+                Some(OutputFrame::World) => {
+                    let error = largest(rel.shallow_clone(), &world_rel);
+                    assert!(error < 1e-5, "largest deviation from the baseline's targets {error}");
+                }
+            }
+            assert_eq!(converted.graph().expect("the ET input").size(), [config.k as i64 + 2, n]);
+        }
+        // Most of zara1 walks along the world's x axis, but not all of it.
+        if frame == Some(OutputFrame::Heading) {
+            assert!(turned > 0.1, "no step turned by the heading: {turned}");
+        }
     }
 }
 
@@ -131,6 +159,12 @@ fn the_et_input_is_refused_where_it_is_not_built() {
     let et_space = TrainConfig { input: Some(InputSpace::Et), baseline: "sgcn".into(), ..TrainConfig::default() };
     let message = et_space.validated().expect_err("ET space has its own input").to_string();
     assert!(message.contains("in ET space"), "{message}");
+    let frame_alone = TrainConfig {
+        output_frame: Some(OutputFrame::World),
+        ..TrainConfig::euclidean("zara1", "sgcn").expect("recipe")
+    };
+    let message = frame_alone.validated().expect_err("a frame for an output that is not there").to_string();
+    assert!(message.contains("output_frame") && message.contains("\"input\": \"et\""), "{message}");
     let json = r#"{"dataset": "zara1", "baseline": "sgcn", "space": "euclidean", "input": "coefficients"}"#;
     assert!(TrainConfig::from_json(json, "test.json").is_err());
 }
