@@ -118,3 +118,19 @@ pub fn bivariate_nll(params: &Tensor, target: &Tensor) -> Tensor {
     let pdf = (-z / (&neg_rho * 2.0)).exp() / (sxsy * neg_rho.sqrt() * (2.0 * std::f64::consts::PI));
     -pdf.clamp_min(1e-20).log().mean(Kind::Float)
 }
+
+/// Per-element negative log-likelihood under independent univariate Gaussians, clamped as
+/// [`bivariate_nll`]: `−log(max(pdf, 1e-20))`, averaged over all elements. The head of Table 4's
+/// Gaussian over future ET coefficients.
+///
+/// `params` holds the raw head outputs `(μ, log σ)` in its last dimension.
+///
+/// # Shapes
+/// `params`: `(…, 2)`, `target`: `(…)` → scalar.
+pub fn diagonal_gaussian_nll(params: &Tensor, target: &Tensor) -> Tensor {
+    let last = params.dim() as i64 - 1;
+    let (mu, sigma) = (params.select(last, 0), params.select(last, 1).exp());
+    let z = ((target - mu) / &sigma).square();
+    let pdf = (-z / 2.0).exp() / (sigma * (2.0 * std::f64::consts::PI).sqrt());
+    -pdf.clamp_min(1e-20).log().mean(Kind::Float)
+}

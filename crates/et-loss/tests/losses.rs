@@ -1,6 +1,6 @@
 //! Losses on hand-computed cases.
 
-use et_loss::{LossWeights, bivariate_nll, et_loss};
+use et_loss::{LossWeights, bivariate_nll, diagonal_gaussian_nll, et_loss};
 use tch::{Kind, Tensor};
 
 fn t(values: &[f32], shape: &[i64]) -> Tensor {
@@ -78,4 +78,20 @@ fn gaussian_nll_at_the_mean_of_a_standard_normal_is_log_two_pi() {
     // Far away the density is clamped at 1e-20: −ln(1e-20) = 46.05.
     let target = t(&[100.0, 0.0], &[1, 1, 2]);
     assert!((bivariate_nll(&params, &target).double_value(&[]) - 46.0517).abs() < 1e-3);
+}
+
+#[test]
+fn the_diagonal_gaussian_nll_is_each_elements_normal_log_density_averaged_and_clamped() {
+    // μ = 0, σ = 1: −log pdf(0) = ½ log 2π; at σ = e (log σ = 1) and one σ off: ½ log 2π + 1 + ½.
+    let params = t(&[0.0, 0.0, 0.0, 1.0], &[2, 1, 2]);
+    let half_log_two_pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let at_mean = diagonal_gaussian_nll(&params.narrow(0, 0, 1), &t(&[0.0], &[1, 1])).double_value(&[]);
+    assert!((at_mean - half_log_two_pi).abs() < 1e-5, "{at_mean}");
+    let target = t(&[0.0, std::f32::consts::E], &[2, 1]);
+    let mean = diagonal_gaussian_nll(&params, &target).double_value(&[]);
+    let expected = (half_log_two_pi + (half_log_two_pi + 1.5)) / 2.0;
+    assert!((mean - expected).abs() < 1e-5, "{mean} against {expected}");
+    // Far away the density is clamped at 1e-20, as the bivariate one.
+    let far = diagonal_gaussian_nll(&params.narrow(0, 0, 1), &t(&[100.0], &[1, 1])).double_value(&[]);
+    assert!((far - 46.0517).abs() < 1e-3, "{far}");
 }

@@ -179,6 +179,20 @@ impl OutputFrame {
     }
 }
 
+/// What the ET-input model's Gaussian head is over ([`TrainConfig::gaussian_output`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GaussianOutput {
+    /// A bivariate Gaussian per future displacement (the original's output; Table 4's
+    /// "+ Observed trajectory"), in the [`OutputFrame`].
+    #[default]
+    Displacements,
+    /// A Gaussian per future ET coefficient (k per pedestrian, in its group's basis), sampled and
+    /// reconstructed through the descriptor: the original's stochastic output moved into ET space
+    /// (a reading of Table 4's "+ Predicted trajectory", docs/ablations.md).
+    Coefficients,
+}
+
 /// Every key of the official configs (`eigentrajectory-<baseline>-<scene>.json`), plus `seed`,
 /// `space`, `batching`, `backbone` (the backbone's typed sizes) and `data_dir`. Unknown keys are an error; missing keys take the official defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -282,6 +296,10 @@ pub struct TrainConfig {
     /// ([`OutputFrame`]; unset: `"descriptor"`, with which the Table 4 cells were trained).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub output_frame: Option<OutputFrame>,
+    /// With `"input": "et"` only: what the Gaussian head is over ([`GaussianOutput`]; unset:
+    /// `"displacements"`, the Table 4 cells').
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gaussian_output: Option<GaussianOutput>,
     /// The Euclidean AgentFormer's stage and its §7 reductions ([`AgentformerRun`]); only with
     /// `baseline: agentformer` in Euclidean space, where unset is stage 1 without reductions.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -332,6 +350,7 @@ impl Default for TrainConfig {
             anchors: None,
             input: None,
             output_frame: None,
+            gaussian_output: None,
             agentformer: None,
             kmeans: None,
             loss_weights: None,
@@ -441,6 +460,16 @@ impl TrainConfig {
         }
         if self.output_frame.is_some() && !self.et_input() {
             return bad("output_frame is the frame of the ET-input model's output: it needs \"input\": \"et\"".into());
+        }
+        if self.gaussian_output.is_some() && !self.et_input() {
+            return bad("gaussian_output is the ET-input model's head: it needs \"input\": \"et\"".into());
+        }
+        if self.gaussian_output == Some(GaussianOutput::Coefficients)
+            && self.output_frame.is_some_and(|frame| frame != OutputFrame::Descriptor)
+        {
+            return bad(
+                "gaussian_output \"coefficients\" lives in the descriptor's frame: leave output_frame unset".into()
+            );
         }
         if self.et_input() {
             let built = self.space == Space::Euclidean

@@ -148,6 +148,18 @@ pub trait EuclideanModel {
         Err(Error::Config(format!("the Euclidean {} has no bivariate-Gaussian head", self.name())))
     }
 
+    /// A scene's negative log-likelihood under the model's Gaussians ([`gaussian_group_loss`]'s
+    /// term). The default is the original's per-element bivariate NLL of the future displacements
+    /// under [`forward`](Self::forward)'s Gaussians.
+    ///
+    /// # Errors
+    /// The forward error, or [`et_model::Error::NoFutures`] for a scene without its future.
+    fn scene_nll(&self, scene: &EuclideanScene, train: bool) -> Result<Tensor> {
+        let params = self.forward(scene, train)?;
+        let rel_fut = scene.rel_fut.as_ref().ok_or(Error::Model(et_model::Error::NoFutures))?;
+        Ok(et_loss::bivariate_nll(&params, rel_fut))
+    }
+
     /// The batches of one training epoch, as indices into `scenes`, from the epoch's shuffled
     /// `order`; each gives at most one optimizer step. The default is the §0.4 accumulation's
     /// groups ([`accumulation_groups`] of `config.batch_size` scenes).
@@ -226,13 +238,25 @@ pub trait EuclideanModel {
     /// # Shapes
     /// `scene.obs()`: `(N, T_obs, 2)` → `futures` `(S, N, T_pred, 2)`.
     fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
-        let params = self.forward(scene, false)?;
-        let futures = match &scene.frame {
-            Some(frame) => frame.to_world(&sample_paths(&params, &frame.origin.zeros_like().squeeze_dim(1), samples)),
-            None => sample_paths(&params, &scene.obs.select(1, scene.obs.size()[1] - 1), samples),
-        };
-        Ok(Forecast { futures, protocol: None })
+        forecast_gaussian_displacements(self, scene, samples)
     }
+}
+
+/// [`EuclideanModel::forecast`]'s default, for a model that overrides it for another head.
+///
+/// # Shapes
+/// `scene.obs()`: `(N, T_obs, 2)` → `futures` `(S, N, T_pred, 2)`.
+pub(crate) fn forecast_gaussian_displacements<M: EuclideanModel + ?Sized>(
+    model: &M,
+    scene: &EuclideanScene,
+    samples: i64,
+) -> Result<Forecast> {
+    let params = model.forward(scene, false)?;
+    let futures = match &scene.frame {
+        Some(frame) => frame.to_world(&sample_paths(&params, &frame.origin.zeros_like().squeeze_dim(1), samples)),
+        None => sample_paths(&params, &scene.obs.select(1, scene.obs.size()[1] - 1), samples),
+    };
+    Ok(Forecast { futures, protocol: None })
 }
 
 impl EuclideanModel for EuclideanStgcnn {
@@ -720,6 +744,9 @@ pub struct NormalisedObservation {
     pub input: Tensor,
     /// Each pedestrian's normalisation: the frame its future displacements are predicted in.
     pub params: Vec<NormParams>,
+    /// Each pedestrian's group basis of the future, `(N, 2·T_pred, k)` float32, for a model that
+    /// predicts in ET coefficients; `None` for one that predicts displacements.
+    pub future_basis: Option<Tensor>,
 }
 
 /// The pedestrians' normalised frames of a scene, as the way back to world coordinates.
@@ -728,6 +755,10 @@ struct Frames {
     denorm: Tensor,
     /// `(N, 1, 2)`: each frame's origin, the last observed position.
     origin: Tensor,
+    /// `(N, 2·T_pred, k)`: [`NormalisedObservation::future_basis`].
+    future_basis: Option<Tensor>,
+    /// `(k, N)`: the future's coefficients in that basis, where the future is known.
+    future_coeffs: Option<Tensor>,
 }
 
 impl Frames {
@@ -789,18 +820,32 @@ impl EuclideanScene {
     ) -> Result<Self> {
         let rel_obs = observed_displacements(obs).to_device(device);
         let (graph, rel_fut, frame) = match model.normalised_observation(obs)? {
-            Some(NormalisedObservation { input, params }) => {
+            Some(NormalisedObservation { input, params, future_basis }) => {
                 let normalise = |trajs: ndarray::ArrayView3<'_, f64>| {
                     et_descriptor::normalize(trajs, &params).map_err(|e| Error::Model(e.into()))
                 };
-                let rel_fut = match fut {
+                let normalised_fut = fut.map(normalise).transpose()?;
+                let rel_fut = match &normalised_fut {
                     // The last observed point is each frame's origin, so the first normalised
                     // displacement starts from 0.
-                    Some(fut) => Some(future_displacements(normalise(obs)?.view(), normalise(fut)?.view())),
+                    Some(fut) => Some(future_displacements(normalise(obs)?.view(), fut.view())),
                     None => None,
                 };
+                // Cᵀ = Uᵀ y per pedestrian, y its normalised future flattened (x, y) step by step.
+                let future_coeffs = match (&future_basis, &normalised_fut) {
+                    (Some(basis), Some(fut)) => {
+                        let flat = positions(fut.view()).view([fut.shape()[0] as i64, -1, 1]);
+                        Some(basis.transpose(1, 2).bmm(&flat).squeeze_dim(2).tr().to_device(device))
+                    }
+                    _ => None,
+                };
                 let (denorm, origin) = et_model::frame_tensors(&params);
-                let frame = Frames { denorm: denorm.to_device(device), origin: origin.to_device(device) };
+                let frame = Frames {
+                    denorm: denorm.to_device(device),
+                    origin: origin.to_device(device),
+                    future_basis: future_basis.map(|basis| basis.to_device(device)),
+                    future_coeffs,
+                };
                 (Some(input.to_device(device)), rel_fut, Some(frame))
             }
             None => (model.scene_graph(&rel_obs), fut.map(|fut| future_displacements(obs, fut)), None),
@@ -844,6 +889,30 @@ impl EuclideanScene {
     /// pedestrian's normalised frame for a model that observes in one.
     pub fn rel_fut(&self) -> Option<&Tensor> {
         self.rel_fut.as_ref()
+    }
+
+    /// Each pedestrian's group basis of the future, `(N, 2·T_pred, k)`, for a model that
+    /// predicts ET coefficients ([`NormalisedObservation::future_basis`]).
+    pub fn future_basis(&self) -> Option<&Tensor> {
+        self.frame.as_ref()?.future_basis.as_ref()
+    }
+
+    /// The future's ET coefficients in [`future_basis`](Self::future_basis), `(k, N)`, unless the
+    /// scene is an observation alone.
+    pub fn future_coeffs(&self) -> Option<&Tensor> {
+        self.frame.as_ref()?.future_coeffs.as_ref()
+    }
+
+    /// Paths in each pedestrian's frame, in world coordinates (unchanged in a scene without
+    /// frames, whose paths already are).
+    ///
+    /// # Shapes
+    /// `(S, N, T, 2)` → `(S, N, T, 2)`.
+    pub(crate) fn frames_to_world(&self, paths: &Tensor) -> Tensor {
+        match &self.frame {
+            Some(frame) => frame.to_world(paths),
+            None => paths.shallow_clone(),
+        }
     }
 }
 
@@ -898,7 +967,7 @@ pub fn accumulation_groups(n: usize, batch: usize) -> impl Iterator<Item = Range
 }
 
 /// The loss of one §0.4 group: every scene is forwarded (`train` selects the training behaviour)
-/// and scored by the bivariate NLL, the sum over all but the closing (last) scene is divided by
+/// and scored by its [`EuclideanModel::scene_nll`] (the bivariate NLL by default), the sum over all but the closing (last) scene is divided by
 /// `batch` (so a step sees 127 of 128 scene losses); `None` for a group of one scene, which takes
 /// no step.
 ///
@@ -912,9 +981,7 @@ pub fn gaussian_group_loss<M: EuclideanModel + ?Sized>(
 ) -> Result<Option<Tensor>> {
     let mut sum: Option<Tensor> = None;
     for (i, scene) in group.iter().enumerate() {
-        let params = model.forward(scene, train)?;
-        let rel_fut = scene.rel_fut.as_ref().ok_or(Error::Model(et_model::Error::NoFutures))?;
-        let loss = et_loss::bivariate_nll(&params, rel_fut);
+        let loss = model.scene_nll(scene, train)?;
         if i + 1 != group.len() {
             sum = Some(match sum.take() {
                 Some(s) => s + loss,

@@ -43,7 +43,7 @@ pub use agentformer::{
     AgentformerRun, AgentformerStage, EuclideanAgentformer, REDUCED_LABEL, agentformer_label, agentformer_reductions,
 };
 pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
-pub use config::{Anchoring, Batching, InputSpace, OutputFrame, Space, TrainConfig};
+pub use config::{Anchoring, Batching, GaussianOutput, InputSpace, OutputFrame, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
     BatchLoss, EUCLIDEAN_RECIPES, EuclideanModel, EuclideanRecipe, EuclideanScene, Forecast, NormalisedObservation,
