@@ -39,7 +39,16 @@ pub fn record_start() {
         // Result files written by running jobs do not make the code dirty.
         let dirty = git(&["status", "--porcelain", "--untracked-files=no", "--", ".", ":!results"])
             .is_some_and(|s| !s.is_empty());
-        Start { commit: if dirty { format!("{commit}-dirty") } else { commit }, date: now(), instant: Instant::now() }
+        let commit = if dirty { format!("{commit}-dirty") } else { commit };
+        if commit != BUILD_COMMIT {
+            // A stale build (e.g. a target folder shared with another clone) would otherwise go
+            // unnoticed until someone reads two commits in a results file.
+            eprintln!(
+                "warning: this binary was built from {BUILD_COMMIT}, the checkout is at {commit}; \
+                 results record both (`commit`, `checkout_commit`): rebuild before runs whose results you keep"
+            );
+        }
+        Start { commit, date: now(), instant: Instant::now() }
     });
 }
 
