@@ -32,7 +32,7 @@ pub use ndarray;
 
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
-use et_descriptor::{EtSpace, NormParams, with_y_mirror};
+use et_descriptor::{EtSpace, NormParams, TruncatedBasis, with_y_mirror};
 use et_loss::{EtLoss, et_loss, wta_loss};
 use ndarray::{Array2, Array4, ArrayView3, Axis};
 use tch::{Device, Kind, Tensor};
@@ -162,9 +162,32 @@ impl EtState {
         Ok(Observed { coeffs, params, moving })
     }
 
-    /// Rank k.
+    /// Rank k of the observation's basis: the coefficients the backbone observes.
     pub fn k(&self) -> usize {
         self.space.moving.k()
+    }
+
+    /// Columns of the future's basis: the coefficients the backbone predicts per sample (k, or
+    /// 2·T_pred where the future is predicted in coordinates, [`without_future_basis`](Self::without_future_basis)).
+    pub fn pred_k(&self) -> usize {
+        self.space.moving.pred.k()
+    }
+
+    /// The state with each group's future basis replaced by the identity of 2·T_pred and every
+    /// anchor zero: the backbone then predicts each pedestrian's future in its normalised frame
+    /// coordinate by coordinate, with nothing of the descriptor on the output side (Table 4's
+    /// "+ Observed trajectory" read as the official config's `pred_svd: false`).
+    pub fn without_future_basis(mut self) -> Self {
+        let samples = self.samples();
+        for (descriptor, anchors) in [
+            (&mut self.space.moving, &mut self.anchors.moving),
+            (&mut self.space.stationary, &mut self.anchors.stationary),
+        ] {
+            let dim = descriptor.pred.dim();
+            descriptor.pred = TruncatedBasis::from_vectors(Array2::eye(dim));
+            *anchors = Anchors::from_centers(Array2::zeros((dim, samples)));
+        }
+        self
     }
 
     /// Number of anchors (S).
@@ -272,7 +295,7 @@ impl EigenTrajectory {
                 fut.map(|f| f.shape().to_vec())
             )));
         }
-        let (k, samples) = (self.state.k(), self.state.samples());
+        let (k, samples) = (self.state.pred_k(), self.state.samples());
         let Observed { coeffs: c_obs, params, moving: mask } = self.state.observe(obs)?;
         let mut c_fut = Array2::zeros((k, n));
         if let Some(fut) = fut {

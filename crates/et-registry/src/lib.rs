@@ -179,7 +179,26 @@ impl BackboneConfig {
     /// The backbone with these sizes for `k` coefficients and `samples` anchors, its parameters
     /// under `path` (drawn from libtorch's global generator: seed it first).
     pub fn build(&self, path: &nn::Path, k: i64, samples: i64) -> Result<Box<dyn Backbone>> {
+        self.build_predicting(path, k, k, samples)
+    }
+
+    /// [`build`](Self::build) for a backbone that observes `k` coefficients and predicts
+    /// `pred_k` per sample, its output `(pred_k, N, S)`: the future in coordinates (`pred_k` =
+    /// 2·T_pred, Table 4's `pred_svd: false`), which SGCN's head is built for.
+    pub fn build_predicting(&self, path: &nn::Path, k: i64, pred_k: i64, samples: i64) -> Result<Box<dyn Backbone>> {
         self.validate(k)?;
+        if pred_k != k {
+            return match self {
+                Self::Sgcn(c) => Ok(Box::new(et_sgcn::EtSgcn::with_head(path, k, pred_k, samples, c))),
+                _ => Err(Error::Invalid {
+                    backbone: self.name(),
+                    message: format!(
+                        "predicts its k = {k} observed coefficients' count per sample; {pred_k} per sample \
+                         (the future in coordinates) is built for sgcn"
+                    ),
+                }),
+            };
+        }
         Ok(match self {
             Self::Stgcnn(c) => Box::new(et_stgcnn::EtStgcnn::new(path, k, samples, c)),
             Self::Sgcn(c) => Box::new(et_sgcn::EtSgcn::new(path, k, samples, c)),

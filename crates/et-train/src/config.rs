@@ -221,9 +221,12 @@ pub struct TrainConfig {
     /// Moving/static threshold per step, in the model's units (the data's ÷
     /// `Dataset::model_scale`); `None` takes the dataset's.
     pub static_dist: Option<f64>,
-    /// Unused by the reference.
+    /// Unused by the reference, which always observes through the SVD; only `true` is built.
     pub obs_svd: bool,
-    /// Unused by the reference.
+    /// Unused by the reference, which always predicts ET coefficients. `false` predicts each
+    /// pedestrian's future in its normalised frame coordinate by coordinate (the future basis is
+    /// the identity, `EtState::without_future_basis`): Table 4's "+ Observed trajectory" read as
+    /// this flag; ET space, SGCN and `"anchors": "none"` only (docs/ablations.md).
     pub pred_svd: bool,
     /// Number of samples / anchors (S).
     pub num_samples: usize,
@@ -433,6 +436,21 @@ impl TrainConfig {
             }
             backbone.validate(self.k as i64).map_err(|e| Error::Config(e.to_string()))?;
         }
+        if !self.obs_svd {
+            return bad("obs_svd false (observing without the SVD) is not built; the reference ignores the flag".into());
+        }
+        if !self.pred_svd {
+            let built = self.space == Space::Et && entry.name == "sgcn" && self.anchors == Some(Anchoring::None);
+            if !built {
+                return bad(format!(
+                    "pred_svd false (the future predicted in coordinates, Table 4's + Observed trajectory) is built \
+                     for ET-space sgcn with \"anchors\": \"none\" only, not {} in {} space with anchors {}",
+                    entry.name,
+                    if self.space == Space::Et { "ET" } else { "Euclidean" },
+                    if self.anchors == Some(Anchoring::None) { "none" } else { "kmeans" }
+                ));
+            }
+        }
         if let Some(weights) = &self.loss_weights {
             if self.space != Space::Et {
                 return bad("loss_weights weigh the ET loss's terms; the Euclidean models have their own losses".into());
@@ -592,6 +610,12 @@ impl TrainConfig {
     /// The dataset.
     pub fn dataset(&self) -> et_data::Dataset {
         self.dataset.parse().expect("validated")
+    }
+
+    /// Coefficients the backbone predicts per sample: k, or 2·T_pred without the future's SVD
+    /// ([`pred_svd`](Self::pred_svd)).
+    pub fn pred_k(&self) -> usize {
+        if self.pred_svd { self.k } else { 2 * self.pred_len }
     }
 
     /// Whether a Euclidean model observes the ET input (`"input": "et"`).

@@ -166,7 +166,8 @@ pub fn to_model_units(mut data: SplitData, scale: f64) -> SplitData {
 pub fn build_model(config: &TrainConfig, state: EtState, vars: &VarStore) -> Result<EigenTrajectory> {
     let device = vars.device();
     let sizes = config.backbone_config();
-    let backbone = seeded(config.seed as i64, || sizes.build(&vars.root(), config.k as i64, config.num_samples as i64))
+    let (k, pred_k, samples) = (config.k as i64, state.pred_k() as i64, config.num_samples as i64);
+    let backbone = seeded(config.seed as i64, || sizes.build_predicting(&vars.root(), k, pred_k, samples))
         .map_err(|e| Error::Config(e.to_string()))?;
     Ok(EigenTrajectory { state, backbone, device })
 }
@@ -439,6 +440,7 @@ fn run_state(
         Anchoring::Kmeans => state,
         Anchoring::None => without_anchors(state),
     };
+    let state = if config.pred_svd { state } else { state.without_future_basis() };
     Ok((state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde")))
 }
 
@@ -455,6 +457,7 @@ fn without_anchors(mut state: EtState) -> EtState {
 /// names the file.
 fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()> {
     let (k, s) = (config.k, config.num_samples);
+    let pred_k = config.pred_k();
     let groups = [
         ("moving", &state.space.moving, &state.anchors.moving),
         ("static", &state.space.stationary, &state.anchors.stationary),
@@ -462,8 +465,8 @@ fn check_state(state: &EtState, config: &TrainConfig, path: &Path) -> Result<()>
     for (name, descriptor, anchors) in groups {
         let checks = [
             ("u_obs", descriptor.obs.vectors().dim(), (2 * config.obs_len, k)),
-            ("u_pred", descriptor.pred.vectors().dim(), (2 * config.pred_len, k)),
-            ("anchors", anchors.centers().dim(), (k, s)),
+            ("u_pred", descriptor.pred.vectors().dim(), (2 * config.pred_len, pred_k)),
+            ("anchors", anchors.centers().dim(), (pred_k, s)),
         ];
         for (what, got, expected) in checks {
             if got != expected {

@@ -17,7 +17,7 @@ use tch::{Device, Kind, Tensor};
 
 #[allow(dead_code)] // `workspace` and `check_parameter_bound` are for the other models' tests.
 mod common;
-use common::{SCENES, finish_repeat_and_resume, history, options};
+use common::{SCENES, constant_velocity_ade, finish_repeat_and_resume, history, options};
 
 fn et_input_sgcn(num_epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -179,26 +179,13 @@ fn overfit_beats_constant_velocity(output: GaussianOutput) {
     let trained = load_trained(&root.path().join("latest"), Device::Cpu).expect("loads");
     let scenes = load_split(&config, Split::Train, Some(4)).expect("loads");
     let predictions = trained.predictions_on(&scenes, 0, None).expect("predicts");
-    let (mut model_ade, mut cv_ade, mut peds) = (0.0, 0.0, 0.0);
-    for (prediction, scene) in predictions.iter().zip(&scenes.scenes) {
-        let metrics = prediction.metrics().expect("metrics");
-        model_ade += metrics.ade.iter().sum::<f64>();
-        // Constant velocity: the last observed step repeated.
-        let (obs, fut) = (&scene.obs, &scene.fut);
-        let t_obs = obs.shape()[1];
-        for p in 0..scene.num_peds() {
-            let v = [obs[[p, t_obs - 1, 0]] - obs[[p, t_obs - 2, 0]], obs[[p, t_obs - 1, 1]] - obs[[p, t_obs - 2, 1]]];
-            let mut error = 0.0;
-            for t in 0..fut.shape()[1] {
-                let steps = (t + 1) as f64;
-                let guess = [obs[[p, t_obs - 1, 0]] + steps * v[0], obs[[p, t_obs - 1, 1]] + steps * v[1]];
-                error += ((guess[0] - fut[[p, t, 0]]).powi(2) + (guess[1] - fut[[p, t, 1]]).powi(2)).sqrt();
-            }
-            cv_ade += error / fut.shape()[1] as f64;
-            peds += 1.0;
-        }
+    let (mut model_ade, mut peds) = (0.0, 0usize);
+    for prediction in &predictions {
+        let ade = prediction.metrics().expect("metrics").ade;
+        model_ade += ade.iter().sum::<f64>();
+        peds += ade.len();
     }
-    let (model_ade, cv_ade) = (model_ade / peds, cv_ade / peds);
+    let (model_ade, cv_ade) = (model_ade / peds as f64, constant_velocity_ade(&scenes.scenes));
     eprintln!("best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
     assert!(model_ade < 0.6 * cv_ade, "best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
 }

@@ -111,6 +111,10 @@ pub enum Variant {
     /// The original's output on the ET input (Table 4's "+ Observed trajectory"):
     /// `-euclidean-etinput-`.
     EtInput,
+    /// ET space with every anchor zero and the future predicted in coordinates, without its SVD
+    /// (`"pred_svd": false`; Table 4's "+ Observed trajectory" read as that official flag):
+    /// `-et-coords-`.
+    Coordinates,
     /// ET-AgentFormer attending within each scene of a collated batch, not across the batch
     /// (`AgentformerConfig::scene_attention`; docs/table3.md): `-et-sceneattn-`.
     SceneAttention,
@@ -122,6 +126,7 @@ impl Variant {
         match self {
             Variant::Model => None,
             Variant::NoAnchors => Some(("noanchors", Space::Et)),
+            Variant::Coordinates => Some(("coords", Space::Et)),
             Variant::EtInput => Some(("etinput", Space::Euclidean)),
             Variant::SceneAttention => Some(("sceneattn", Space::Et)),
         }
@@ -222,11 +227,13 @@ impl Cell {
     /// Inverse of [`Cell::name`], checking each part.
     pub fn parse(name: &str) -> Result<Self> {
         let mut parts: Vec<&str> = name.split('-').collect();
-        let tagged = [Variant::NoAnchors, Variant::EtInput, Variant::SceneAttention].into_iter().find(|variant| {
-            variant
-                .tag()
-                .is_some_and(|(tag, space)| parts.get(1) == Some(&space_name(space)) && parts.get(2) == Some(&tag))
-        });
+        let tagged = [Variant::NoAnchors, Variant::Coordinates, Variant::EtInput, Variant::SceneAttention]
+            .into_iter()
+            .find(|variant| {
+                variant
+                    .tag()
+                    .is_some_and(|(tag, space)| parts.get(1) == Some(&space_name(space)) && parts.get(2) == Some(&tag))
+            });
         if tagged.is_some() {
             parts.remove(2);
         }
@@ -236,7 +243,7 @@ impl Cell {
             [backbone, space, dataset, seed, patience] => (backbone, space, dataset, seed, Some(patience)),
             _ => bail!(
                 "cell {name:?}: expected \
-                 <backbone>-<et[-noanchors|-sceneattn]|euclidean[-etinput]>-<dataset>-s<seed>[-p<patience>]"
+                 <backbone>-<et[-noanchors|-coords|-sceneattn]|euclidean[-etinput]>-<dataset>-s<seed>[-p<patience>]"
             ),
         };
         if variant == Variant::SceneAttention && backbone != "agentformer" {
@@ -272,6 +279,7 @@ impl Cell {
         };
         let config = &record["config"];
         let variant = match (config["anchors"].as_str(), config["input"].as_str()) {
+            (Some("none"), _) if config["pred_svd"] == false => Variant::Coordinates,
             (Some("none"), _) => Variant::NoAnchors,
             (_, Some("et")) => Variant::EtInput,
             _ if config["backbone"]["agentformer"]["scene_attention"] == true => Variant::SceneAttention,
@@ -353,6 +361,10 @@ impl Cell {
         match self.variant {
             Variant::Model => {}
             Variant::NoAnchors => config.anchors = Some(Anchoring::None),
+            Variant::Coordinates => {
+                config.anchors = Some(Anchoring::None);
+                config.pred_svd = false;
+            }
             Variant::EtInput => config.input = Some(InputSpace::Et),
             Variant::SceneAttention => {
                 let sizes = et_registry::AgentformerConfig { scene_attention: true, ..Default::default() };
@@ -594,6 +606,14 @@ mod tests {
         assert_eq!(et_input.name(), "sgcn-euclidean-etinput-hotel-s0");
         let config = et_input.config(None).expect("config");
         assert_eq!((config.input, config.num_epochs, config.anchors), (Some(InputSpace::Et), 300, None));
+        let coords = Cell::parse("sgcn-et-coords-univ-s0-p20").expect("parses");
+        assert_eq!(
+            (coords.variant, coords.space, coords.name()),
+            (Variant::Coordinates, Space::Et, "sgcn-et-coords-univ-s0-p20".into())
+        );
+        let config = coords.config(None).expect("config");
+        assert_eq!((config.anchors, config.pred_svd, config.pred_k()), (Some(Anchoring::None), false, 24));
+        assert!(Cell::parse("sgcn-euclidean-coords-univ-s0").is_err());
         assert!(Cell::parse("sgcn-euclidean-noanchors-zara1-s0").is_err());
         assert!(Cell::parse("sgcn-et-etinput-zara1-s0").is_err());
         let stgcnn = Cell::parse("stgcnn-euclidean-etinput-zara1-s0").expect("parses");

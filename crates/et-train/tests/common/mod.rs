@@ -89,3 +89,29 @@ pub fn check_parameter_bound(model: &str, sizes: [et_registry::BackboneConfig; 2
         }
     }
 }
+
+/// The mean per-pedestrian ADE of constant velocity (the last observed step repeated) on
+/// `scenes`, the bar an overfitted model must clear.
+#[allow(dead_code)] // The overfitting tests' (et_input.rs, coordinates.rs).
+pub fn constant_velocity_ade(scenes: &[et_data::Scene]) -> f64 {
+    let (mut sum, mut peds) = (0.0, 0usize);
+    for scene in scenes {
+        let (obs, fut) = (&scene.obs, &scene.fut);
+        let t_obs = obs.shape()[1];
+        for p in 0..scene.num_peds() {
+            let last = [obs[[p, t_obs - 1, 0]], obs[[p, t_obs - 1, 1]]];
+            let v = [last[0] - obs[[p, t_obs - 2, 0]], last[1] - obs[[p, t_obs - 2, 1]]];
+            let error: f64 = (0..fut.shape()[1])
+                .map(|t| {
+                    let steps = (t + 1) as f64;
+                    ((last[0] + steps * v[0] - fut[[p, t, 0]]).powi(2)
+                        + (last[1] + steps * v[1] - fut[[p, t, 1]]).powi(2))
+                    .sqrt()
+                })
+                .sum();
+            sum += error / fut.shape()[1] as f64;
+            peds += 1;
+        }
+    }
+    sum / peds as f64
+}
