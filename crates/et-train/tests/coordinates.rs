@@ -4,13 +4,12 @@
 //! deterministically and resumes exactly with an identity future basis and zero anchors in its
 //! checkpoint, and an overfitted model predicts in world coordinates better than constant velocity.
 
-use et_data::Split;
-use et_train::{Anchoring, RunOptions, Space, TrainConfig, load_split, load_trained, train};
+use et_train::{Anchoring, Space, TrainConfig, load_trained, train};
 use serde_json::Value;
 
 #[allow(dead_code)] // `workspace` and `check_parameter_bound` are for the other models' tests.
 mod common;
-use common::{constant_velocity_ade, finish_repeat_and_resume, history, options};
+use common::{assert_overfits_better_than_constant_velocity, finish_repeat_and_resume, options};
 
 fn coordinates_sgcn(num_epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -71,22 +70,6 @@ fn it_trains_deterministically_resumes_exactly_and_keeps_an_identity_future_basi
 #[test]
 fn an_overfitted_model_predicts_in_world_coordinates_better_than_constant_velocity() {
     let config = TrainConfig { lr: 0.003, lr_schd: false, batch_size: 1, ..coordinates_sgcn(200) };
-    let root = tempfile::tempdir().expect("tempdir");
-    let four_scenes = RunOptions { scene_limit: Some(4), ..RunOptions::default() };
-    train(&config, root.path(), &four_scenes).expect("trains");
-    let losses: Vec<f64> = history(root.path()).iter().map(|e| e["train_loss"].as_f64().expect("loss")).collect();
+    let losses = assert_overfits_better_than_constant_velocity(&config, 4);
     assert!(losses[losses.len() - 1] < 0.5 * losses[0], "the loss falls: {losses:?}");
-
-    let trained = load_trained(&root.path().join("latest"), tch::Device::Cpu).expect("loads");
-    let scenes = load_split(&config, Split::Train, Some(4)).expect("loads");
-    let predictions = trained.predictions_on(&scenes, 0, None).expect("predicts");
-    let (mut model_ade, mut peds) = (0.0, 0usize);
-    for prediction in &predictions {
-        let ade = prediction.metrics().expect("metrics").ade;
-        model_ade += ade.iter().sum::<f64>();
-        peds += ade.len();
-    }
-    let (model_ade, cv_ade) = (model_ade / peds as f64, constant_velocity_ade(&scenes.scenes));
-    eprintln!("best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
-    assert!(model_ade < 0.6 * cv_ade, "best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
 }

@@ -9,15 +9,15 @@ use et_anchors::AnchorParams;
 use et_data::Split;
 use et_model::EtState;
 use et_train::{
-    EuclideanScene, GaussianOutput, InputSpace, OutputFrame, RunOptions, Space, TrainConfig, build_euclidean,
-    et_state_json, load_split, load_trained, train,
+    EuclideanScene, GaussianOutput, InputSpace, OutputFrame, Space, TrainConfig, build_euclidean, et_state_json,
+    load_split, load_trained, train,
 };
 use serde_json::Value;
 use tch::{Device, Kind, Tensor};
 
 #[allow(dead_code)] // `workspace` and `check_parameter_bound` are for the other models' tests.
 mod common;
-use common::{SCENES, constant_velocity_ade, finish_repeat_and_resume, history, options};
+use common::{SCENES, assert_overfits_better_than_constant_velocity, finish_repeat_and_resume, history, options};
 
 fn et_input_sgcn(num_epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -170,24 +170,8 @@ fn overfit_beats_constant_velocity(output: GaussianOutput) {
         gaussian_output: Some(output),
         ..et_input_sgcn(epochs)
     };
-    let root = tempfile::tempdir().expect("tempdir");
-    let four_scenes = RunOptions { scene_limit: Some(4), ..RunOptions::default() };
-    train(&config, root.path(), &four_scenes).expect("trains");
-    let nll: Vec<f64> = history(root.path()).iter().map(|e| e["train_loss"].as_f64().expect("loss")).collect();
+    let nll = assert_overfits_better_than_constant_velocity(&config, 4);
     assert!(nll[nll.len() - 1] < nll[0] - 0.5, "the NLL falls: {} → {}", nll[0], nll[nll.len() - 1]);
-
-    let trained = load_trained(&root.path().join("latest"), Device::Cpu).expect("loads");
-    let scenes = load_split(&config, Split::Train, Some(4)).expect("loads");
-    let predictions = trained.predictions_on(&scenes, 0, None).expect("predicts");
-    let (mut model_ade, mut peds) = (0.0, 0usize);
-    for prediction in &predictions {
-        let ade = prediction.metrics().expect("metrics").ade;
-        model_ade += ade.iter().sum::<f64>();
-        peds += ade.len();
-    }
-    let (model_ade, cv_ade) = (model_ade / peds as f64, constant_velocity_ade(&scenes.scenes));
-    eprintln!("best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
-    assert!(model_ade < 0.6 * cv_ade, "best-of-20 ADE {model_ade} against constant velocity {cv_ade}");
 }
 
 #[test]

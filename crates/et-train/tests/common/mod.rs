@@ -90,10 +90,31 @@ pub fn check_parameter_bound(model: &str, sizes: [et_registry::BackboneConfig; 2
     }
 }
 
-/// The mean per-pedestrian ADE of constant velocity (the last observed step repeated) on
-/// `scenes`, the bar an overfitted model must clear.
+/// Trains `config` on the first `scenes` training scenes and asserts that its last epoch's
+/// best-of-S ADE on them, in world coordinates, is under 0.6 × constant velocity's (the last
+/// observed step repeated). Returns the training losses.
 #[allow(dead_code)] // The overfitting tests' (et_input.rs, coordinates.rs).
-pub fn constant_velocity_ade(scenes: &[et_data::Scene]) -> f64 {
+pub fn assert_overfits_better_than_constant_velocity(config: &TrainConfig, scenes: usize) -> Vec<f64> {
+    let root = tempfile::tempdir().expect("tempdir");
+    let few = RunOptions { scene_limit: Some(scenes), ..RunOptions::default() };
+    train(config, root.path(), &few).expect("trains");
+    let losses = history(root.path()).iter().map(|e| e["train_loss"].as_f64().expect("loss")).collect();
+    let trained = et_train::load_trained(&root.path().join("latest"), tch::Device::Cpu).expect("loads");
+    let data = et_train::load_split(config, et_data::Split::Train, Some(scenes)).expect("loads");
+    let (mut model_ade, mut peds) = (0.0, 0usize);
+    for prediction in trained.predictions_on(&data, 0, None).expect("predicts") {
+        let ade = prediction.metrics().expect("metrics").ade;
+        model_ade += ade.iter().sum::<f64>();
+        peds += ade.len();
+    }
+    let (model_ade, cv_ade) = (model_ade / peds as f64, constant_velocity_ade(&data.scenes));
+    eprintln!("best-of-S ADE {model_ade} against constant velocity {cv_ade}");
+    assert!(model_ade < 0.6 * cv_ade, "best-of-S ADE {model_ade} against constant velocity {cv_ade}");
+    losses
+}
+
+/// The mean per-pedestrian ADE of constant velocity on `scenes`.
+fn constant_velocity_ade(scenes: &[et_data::Scene]) -> f64 {
     let (mut sum, mut peds) = (0.0, 0usize);
     for scene in scenes {
         let (obs, fut) = (&scene.obs, &scene.fut);
