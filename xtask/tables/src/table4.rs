@@ -1,8 +1,10 @@
 //! Table 4: the SGCN ablation — the baseline, each step into ET space, and the anchors alone.
 //! Variants are defined in docs/ablations.md. Rows come from:
 //! - Baseline: the Euclidean SGCN cells (`sgcn-euclidean-<scene>-s<seed>`);
-//! - "+ Observed trajectory" (ET input, Euclidean output): the
-//!   `sgcn-euclidean-etinput-<scene>-…` cells, the original SGCN's Gaussian output on the ET input;
+//! - "+ Observed trajectory" (ET input, Euclidean output), in two readings, each beside the
+//!   paper's row: `pred_svd false`, the `sgcn-et-coords-<scene>-…` cells (ET-SGCN predicting the
+//!   future's coordinates without its SVD), and the Gaussian head, the
+//!   `sgcn-euclidean-etinput-<scene>-…` cells (the original SGCN's output on the ET input);
 //! - "+ Predicted trajectory" (ET output, no anchors): the `sgcn-et-noanchors-<scene>-…` cells,
 //!   ET-SGCN with every anchor zero;
 //! - + Trajectory anchor: the ET-SGCN cells (Table 2's);
@@ -55,6 +57,54 @@ pub fn run(args: &Args) -> Result<()> {
     finish(&md, value, &args.ablation.path("table4"), !args.ablation.report_only)
 }
 
+/// Where one of our rows comes from.
+#[derive(Clone, Copy)]
+enum Source {
+    /// A trained cell's test metrics.
+    Cell(Space, Variant),
+    /// The anchors alone, clustered in coordinate space and projected.
+    EuclideanAnchor,
+    /// The anchors alone, clustered in ET space.
+    EtAnchor,
+}
+
+/// One row of our table: its label, the paper's row it stands beside (an index into
+/// [`TABLE4`]), whether its output is the original's sampled Gaussians (the Euclidean band), and
+/// where its values come from.
+#[derive(Clone, Copy)]
+struct Row {
+    label: &'static str,
+    paper_row: usize,
+    sampled: bool,
+    source: Source,
+}
+
+/// Our rows, in the paper's order; "+ Observed trajectory" in both of its readings.
+const ROWS: [Row; 7] = [
+    Row { label: "Baseline", paper_row: 0, sampled: true, source: Source::Cell(Space::Euclidean, Variant::Model) },
+    Row {
+        label: "+ Observed trajectory (pred_svd false)",
+        paper_row: 1,
+        sampled: false,
+        source: Source::Cell(Space::Et, Variant::Coordinates),
+    },
+    Row {
+        label: "+ Observed trajectory (Gaussian head)",
+        paper_row: 1,
+        sampled: true,
+        source: Source::Cell(Space::Euclidean, Variant::EtInput),
+    },
+    Row {
+        label: "+ Predicted trajectory",
+        paper_row: 2,
+        sampled: false,
+        source: Source::Cell(Space::Et, Variant::NoAnchors),
+    },
+    Row { label: "+ Trajectory anchor", paper_row: 3, sampled: false, source: Source::Cell(Space::Et, Variant::Model) },
+    Row { label: "Euclidean anchor", paper_row: 4, sampled: false, source: Source::EuclideanAnchor },
+    Row { label: "ET anchor", paper_row: 5, sampled: false, source: Source::EtAnchor },
+];
+
 /// `a/f`, or `—`.
 fn cell_text(values: Option<[f64; 2]>) -> String {
     values.map_or("—".into(), |[a, f]| format!("{a:.3}/{f:.3}"))
@@ -68,7 +118,9 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let (mut finished, mut missing) = ablation.cells()?;
     let cells_dir = ablation.out_dir.join("cells");
     for dataset in &ablation.datasets {
-        for (space, variant) in [(Space::Euclidean, Variant::EtInput), (Space::Et, Variant::NoAnchors)] {
+        for (space, variant) in
+            [(Space::Euclidean, Variant::EtInput), (Space::Et, Variant::Coordinates), (Space::Et, Variant::NoAnchors)]
+        {
             let cell = Cell { variant, ..ablation.cell(space, dataset) };
             match cell.finished(&cells_dir)? {
                 Some(record) => finished.push((cell, record)),
@@ -81,7 +133,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
         let (_, record) = finished.iter().find(|(c, _)| c.name() == name)?;
         Some([record["ade"].as_f64()?, record["fde"].as_f64()?])
     };
-    let mut values: Vec<Vec<Option<[f64; 2]>>> = vec![Vec::new(); TABLE4.len()];
+    let mut values: Vec<Vec<Option<[f64; 2]>>> = vec![Vec::new(); ROWS.len()];
     let mut anchors_json = serde_json::Map::new();
     for dataset in &ablation.datasets {
         let (anchor, pedestrians) = anchor_rows(dataset, ablation.seed, args.kmeans, ablation.scene_limit)?;
@@ -93,14 +145,11 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             dataset.clone(),
             json!({"euclidean_anchor": anchor[0], "et_anchor": anchor[1], "pedestrians": pedestrians}),
         );
-        let row_values = [
-            metric(Space::Euclidean, Variant::Model, dataset),
-            metric(Space::Euclidean, Variant::EtInput, dataset),
-            metric(Space::Et, Variant::NoAnchors, dataset),
-            metric(Space::Et, Variant::Model, dataset),
-            Some(anchor[0]),
-            Some(anchor[1]),
-        ];
+        let row_values = ROWS.map(|row| match row.source {
+            Source::Cell(space, variant) => metric(space, variant, dataset),
+            Source::EuclideanAnchor => Some(anchor[0]),
+            Source::EtAnchor => Some(anchor[1]),
+        });
         for (column, value) in values.iter_mut().zip(row_values) {
             column.push(value);
         }
@@ -120,9 +169,10 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     };
     md += &header("model");
     let mut delta = header("Δ (ours − paper)");
-    for (row, ours) in TABLE4.iter().zip(&values) {
-        md += &format!("| {} |", row.label);
-        let mut line = format!("| {} |", row.label);
+    for (ours_row, ours) in ROWS.iter().zip(&values) {
+        let row = &TABLE4[ours_row.paper_row];
+        md += &format!("| {} |", ours_row.label);
+        let mut line = format!("| {} |", ours_row.label);
         let avg = (columns.len() == SCENES.len())
             .then(|| {
                 let all: Option<Vec<[f64; 2]>> = ours.iter().copied().collect();
@@ -137,8 +187,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             line += &match value {
                 Some([a, f]) => {
                     any = true;
-                    let sampled = ["Baseline", "+ Observed trajectory"].contains(&row.label);
-                    let band = tolerance(if sampled { "euclidean" } else { "et" }, scene);
+                    let band = tolerance(if ours_row.sampled { "euclidean" } else { "et" }, scene);
                     let mark = if (a - pa).abs() <= band && (f - pf).abs() <= band { "✓" } else { "✗" };
                     format!(" {:+.3}/{:+.3} {mark} |", a - pa, f - pf)
                 }
@@ -150,11 +199,13 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
             delta += &(line + "\n");
         }
     }
-    md += "\n+ Observed trajectory is the original SGCN's Gaussian output on the ET input, its displacements \
-           in each pedestrian's normalised frame (`sgcn-euclidean-etinput-<scene>-…` cells); + Predicted \
-           trajectory is ET-SGCN with every anchor zero (`sgcn-et-noanchors-<scene>-…` cells); docs/ablations.md. \
-           Band: ±0.05 m for the two rows with the original's sampled Gaussian output (Baseline, + Observed \
-           trajectory), ±0.02 m otherwise.\n\n";
+    md += "\n+ Observed trajectory is read two ways, each beside the paper's row: pred_svd false is ET-SGCN \
+           predicting the future's 24 coordinates in each pedestrian's normalised frame, without the SVD \
+           (`sgcn-et-coords-<scene>-…` cells); Gaussian head is the original SGCN's Gaussian output on the ET \
+           input, its displacements in each pedestrian's normalised frame (`sgcn-euclidean-etinput-<scene>-…` \
+           cells). + Predicted trajectory is ET-SGCN with every anchor zero (`sgcn-et-noanchors-<scene>-…` \
+           cells); docs/ablations.md. Band: ±0.05 m for the rows with the original's sampled Gaussian output \
+           (Baseline, + Observed trajectory (Gaussian head)), ±0.02 m otherwise.\n\n";
     md += &delta;
     let records: Vec<Value> = finished.iter().map(|(_, r)| r.clone()).collect();
     md += &report_tail(ablation, &records, &missing);
@@ -196,7 +247,11 @@ mod tests {
             let ours = format!("{:.3}/{:.3} / ", r["ade"].as_f64().expect("ade"), r["fde"].as_f64().expect("fde"));
             assert!(row(&md, label)[1].starts_with(&ours), "{label}: {:?} vs {ours}", row(&md, label));
         }
-        for label in ["+ Observed trajectory", "+ Predicted trajectory"] {
+        for label in [
+            "+ Observed trajectory (pred_svd false)",
+            "+ Observed trajectory (Gaussian head)",
+            "+ Predicted trajectory",
+        ] {
             assert!(row(&md, label)[1].starts_with("— / 0.2"), "{label}: {:?}", row(&md, label));
         }
         let anchors = &value["anchors"]["zara1"];
@@ -209,7 +264,11 @@ mod tests {
         assert!(md.contains("Quick check: only the first 4 test scenes"), "{md}");
         assert_eq!(
             value["missing"],
-            serde_json::json!(["stgcnn-euclidean-etinput-zara1-s3", "stgcnn-et-noanchors-zara1-s3"])
+            serde_json::json!([
+                "stgcnn-euclidean-etinput-zara1-s3",
+                "stgcnn-et-coords-zara1-s3",
+                "stgcnn-et-noanchors-zara1-s3"
+            ])
         );
     }
 }
