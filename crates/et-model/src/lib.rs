@@ -190,6 +190,17 @@ impl EtState {
         self
     }
 
+    /// Each pedestrian's group basis of the future, float32, from its group flags
+    /// ([`Observed::moving`]).
+    ///
+    /// # Shapes
+    /// N flags → `(N, 2·T_pred, pred_k)`.
+    pub fn future_bases(&self, moving: &[bool]) -> Tensor {
+        let u_moving = tensor2(&self.space.moving.pred.vectors().to_owned());
+        let u_static = tensor2(&self.space.stationary.pred.vectors().to_owned());
+        Tensor::stack(&moving.iter().map(|&m| if m { &u_moving } else { &u_static }).collect::<Vec<_>>(), 0)
+    }
+
     /// Number of anchors (S).
     pub fn samples(&self) -> usize {
         self.anchors.moving.centers().ncols()
@@ -317,11 +328,9 @@ impl EigenTrajectory {
         let x = backbone_input(&c_obs, &last_obs).to_device(self.device);
 
         let per_ped = |f: &dyn Fn(bool) -> Tensor| Tensor::stack(&mask.iter().map(|&m| f(m)).collect::<Vec<_>>(), 0);
-        let u_moving = tensor2(&self.state.space.moving.pred.vectors().to_owned());
-        let u_static = tensor2(&self.state.space.stationary.pred.vectors().to_owned());
         let a_moving = tensor2(&self.state.anchors.moving.centers().to_owned());
         let a_static = tensor2(&self.state.anchors.stationary.centers().to_owned());
-        let u_pred = per_ped(&|m| if m { u_moving.shallow_clone() } else { u_static.shallow_clone() });
+        let u_pred = self.state.future_bases(&mask);
         let anchors = per_ped(&|m| if m { a_moving.shallow_clone() } else { a_static.shallow_clone() });
         debug_assert_eq!(anchors.size(), [n as i64, k as i64, samples as i64]);
         let (denorm, origin) = frame_tensors(&params);

@@ -65,16 +65,7 @@ impl EuclideanModel for EtInputSgcn {
         let Observed { coeffs, mut params, moving } = self.state.observe(obs)?;
         self.output_frame.of_descriptor(&mut params);
         let last_obs = obs.index_axis(ndarray::Axis(1), obs.shape()[1] - 1).to_owned();
-        let future_basis = (self.output == GaussianOutput::Coefficients).then(|| {
-            let basis = |moving: bool| {
-                let u = self.state.space.group_of(moving).pred.vectors();
-                let values: Vec<f32> = u.iter().map(|&v| v as f32).collect();
-                Tensor::from_slice(&values).view([u.nrows() as i64, u.ncols() as i64])
-            };
-            let (u_moving, u_static) = (basis(true), basis(false));
-            let per_ped: Vec<&Tensor> = moving.iter().map(|&m| if m { &u_moving } else { &u_static }).collect();
-            Tensor::stack(&per_ped, 0)
-        });
+        let future_basis = (self.output == GaussianOutput::Coefficients).then(|| self.state.future_bases(&moving));
         Ok(Some(NormalisedObservation { input: backbone_input(&coeffs, &last_obs), params, future_basis }))
     }
 

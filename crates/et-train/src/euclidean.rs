@@ -967,9 +967,9 @@ pub fn accumulation_groups(n: usize, batch: usize) -> impl Iterator<Item = Range
 }
 
 /// The loss of one §0.4 group: every scene is forwarded (`train` selects the training behaviour)
-/// and scored by its [`EuclideanModel::scene_nll`] (the bivariate NLL by default), the sum over all but the closing (last) scene is divided by
-/// `batch` (so a step sees 127 of 128 scene losses); `None` for a group of one scene, which takes
-/// no step.
+/// and scored by its [`EuclideanModel::scene_nll`] (the bivariate NLL by default), the sum over
+/// all but the closing (last) scene is divided by `batch` (so a step sees 127 of 128 scene
+/// losses); `None` for a group of one scene, which takes no step.
 ///
 /// # Errors
 /// The model's forward error, or [`et_model::Error::NoFutures`] for a scene without its future.
