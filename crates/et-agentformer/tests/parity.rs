@@ -30,23 +30,12 @@ fn every_recorded_intermediate_matches_the_official_one() {
     let sizes = Vec::<i64>::try_from(fixture.io("in.scene_sizes").expect("sizes")).expect("i64");
     let input = EtInput { prepared: backbone.prepare(&x, &sizes), x, scene_sizes: sizes };
     let traced = backbone.forward_traced(&input).expect("traced forward");
-    let mut failures = Vec::new();
-    for (name, tensor) in &traced {
-        // The fixture does not record the decoder's attention weights.
-        if name.starts_with("hook.bb.future_decoder") && name.contains(".out1@") {
-            continue;
-        }
-        let comparison = fixture.compare(name, tensor).expect("the fixture has every traced name");
-        println!("{comparison}");
-        if !comparison.passed() {
-            failures.push(comparison.to_string());
-        }
-    }
-    assert!(failures.is_empty(), "intermediates differ:\n{}", failures.join("\n"));
-    // Every sub-module output the fixture recorded is covered.
-    let missing: Vec<&str> =
-        fixture.io_names().filter(|n| n.starts_with("hook.bb.") && !traced.iter().any(|(t, _)| t == n)).collect();
-    assert!(missing.is_empty(), "not traced: {missing:?}");
+    // The fixture does not record the decoder's attention weights.
+    let recorded = traced
+        .iter()
+        .filter(|(name, _)| !(name.starts_with("hook.bb.future_decoder") && name.contains(".out1@")))
+        .map(|(name, tensor)| (name.clone(), tensor));
+    fixture.compare_trace(recorded, &["hook.bb."]).assert_passed();
 }
 
 /// Both sides compute `sin(t · ω)` in float32, and libtorch's vectorised `exp` and `sin` differ

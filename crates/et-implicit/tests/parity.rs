@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use et_backbone::{Backbone, EtInput};
 use et_implicit::{EtImplicit, ImplicitConfig};
 use et_model::EigenTrajectory;
-use et_parity::{Comparison, Fixture, check_backbone};
+use et_parity::{Comparison, Fixture, Report, check_backbone};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -82,25 +82,17 @@ fn every_stream_intermediate_matches_the_official_one() {
     assert_eq!(zones, FIXTURE_ZONES);
 
     let (f, trace) = tch::no_grad(|| backbone.forward_traced(&input)).expect("forward");
-    let trace: BTreeMap<String, Tensor> = trace.into_iter().map(|(name, t)| (format!("hook.bb.{name}"), t)).collect();
-    let mut comparisons = vec![
+    let mut report = Report::default();
+    report.extend([
         fixture.compare("hook.pre.v", &input.x.view([1, 1, 8, 10])).expect("compare"),
         fixture.compare("hook.raw_out", &f.permute([2, 0, 1]).unsqueeze(0)).expect("compare"),
-    ];
-    let official: Vec<&str> = fixture.io_names().filter(|name| name.starts_with("hook.bb.")).collect();
-    for name in &official {
-        let ours = trace.get(*name).unwrap_or_else(|| panic!("the port has no {name}"));
-        comparisons.push(fixture.compare(name, ours).expect("compare"));
-    }
-    // Nothing traced that the official forward did not compute (cells 0 and 1 did not run).
-    for name in trace.keys() {
-        assert!(official.contains(&name.as_str()), "the port computed {name}, the official forward did not");
-    }
-    for c in &comparisons {
-        println!("{c}");
-    }
-    assert!(comparisons.iter().all(Comparison::passed), "intermediates differ");
-    assert_eq!(official.len(), 24, "the fixture's hook.bb list: 12 tensors for each of 2 cells");
+    ]);
+    // Both ways: nothing traced that the official forward did not compute (cells 0 and 1 did not run).
+    let traced = trace.iter().map(|(name, tensor)| (format!("hook.bb.{name}"), tensor));
+    report.extend(fixture.compare_trace(traced, &["hook.bb."]).comparisons);
+    report.assert_passed();
+    let official = fixture.io_names().filter(|name| name.starts_with("hook.bb.")).count();
+    assert_eq!(official, 24, "the fixture's hook.bb list: 12 tensors for each of 2 cells");
 }
 
 #[test]

@@ -2,7 +2,7 @@
 
 use et_backbone::EtInput;
 use et_lbebm::{EtLbebm, LbebmConfig};
-use et_parity::{Fixture, check_backbone};
+use et_parity::{Fixture, Report, check_backbone};
 use tch::Device;
 use tch::nn::VarStore;
 
@@ -34,17 +34,9 @@ fn every_sub_module_matches_the_official_hooks() {
     let x = fixture.io("hook.X").expect("X").shallow_clone();
     let input = EtInput { x, prepared: Vec::new(), scene_sizes: scene_sizes(&fixture) };
     let (out, trace) = tch::no_grad(|| backbone.forward_traced(&input)).expect("forward");
-    let mut comparisons = vec![fixture.compare("hook.post_out", &out).expect("compare")];
-    for (name, tensor) in &trace {
-        comparisons.push(fixture.compare(&format!("hook.{name}"), tensor).expect("a fixture tensor of that name"));
-    }
-    // Every backbone hook of the fixture is covered by the trace.
-    for name in fixture.io_names().filter(|n| n.starts_with("hook.bb.") || n.starts_with("hook.pre.")) {
-        assert!(trace.iter().any(|(ours, _)| format!("hook.{ours}") == name), "{name} is not traced");
-    }
-    let failed: Vec<String> = comparisons.iter().filter(|c| !c.passed()).map(ToString::to_string).collect();
-    for c in &comparisons {
-        println!("{c}");
-    }
-    assert!(failed.is_empty(), "intermediates differ:\n{}", failed.join("\n"));
+    let mut report = Report::default();
+    report.extend([fixture.compare("hook.post_out", &out).expect("compare")]);
+    let trace = trace.iter().map(|(name, tensor)| (format!("hook.{name}"), tensor));
+    report.extend(fixture.compare_trace(trace, &["hook.bb.", "hook.pre."]).comparisons);
+    report.assert_passed();
 }

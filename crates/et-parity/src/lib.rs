@@ -13,7 +13,8 @@
 //! [`Fixture::load_backbone_weights`], then runs [`check_model`], which compares the wrapper input,
 //! the backbone output `(k, N, S)`, the refined coefficients, the reconstruction, the three loss
 //! terms and every gradient, and returns a [`Report`]; the backbone's own intermediates
-//! (`hook.bb.*`) are compared with [`Fixture::compare`].
+//! (`hook.bb.*`) are compared with [`Fixture::compare_trace`], which also reports every hook the
+//! port does not trace and every traced name the fixture lacks.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -247,6 +248,29 @@ impl Fixture {
         Ok(Comparison::of(name, ours, expected, tolerance))
     }
 
+    /// Compares a backbone's traced intermediates with the fixture's hooks, both ways: each
+    /// `(name, tensor)` of `trace` (names as in the fixture, `hook.` included) with the io tensor of
+    /// that name, and every io tensor whose name starts with one of `hooks` must be traced. A hook
+    /// the trace lacks, or a traced name the fixture lacks, is a failed comparison of its own, so
+    /// the report lists every gap at once.
+    pub fn compare_trace<'t>(&self, trace: impl IntoIterator<Item = (String, &'t Tensor)>, hooks: &[&str]) -> Report {
+        let mut report = Report::default();
+        let mut traced = Vec::new();
+        for (name, tensor) in trace {
+            report.push(match self.compare(&name, tensor) {
+                Ok(comparison) => comparison,
+                Err(_) => Comparison::missing(format!("{name} (traced, but the fixture has no such tensor)")),
+            });
+            traced.push(name);
+        }
+        for name in self.io_names().filter(|n| hooks.iter().any(|h| n.starts_with(h))) {
+            if !traced.iter().any(|t| t == name) {
+                report.push(Comparison::missing(format!("{name} (in the fixture, not traced)")));
+            }
+        }
+        report
+    }
+
     /// Compares every parameter's gradient in `vars` with `grads.safetensors`: each official
     /// gradient must have a counterpart within [`FACTOR`] × the official relative difference of
     /// that tensor's max |grad|, plus [`FLOOR`] × 0.1; a parameter the official model leaves
@@ -279,13 +303,7 @@ impl Fixture {
         for official in self.grads.keys() {
             let name = official.trim_start_matches("grad.").trim_start_matches(BACKBONE_PREFIX);
             if official.starts_with(&format!("grad.{BACKBONE_PREFIX}")) && !ours.contains_key(name) {
-                out.push(Comparison {
-                    name: format!("{official} (not in the port)"),
-                    max_diff: f64::INFINITY,
-                    tolerance: Some(0.0),
-                    shape_ok: false,
-                    worst: None,
-                });
+                out.push(Comparison::missing(format!("{official} (not in the port)")));
             }
         }
         out
@@ -368,11 +386,11 @@ fn parse_readme(text: &str, path: &Path) -> Result<(BTreeMap<String, Option<f64>
 pub struct Comparison {
     /// The fixture's name of the tensor.
     pub name: String,
-    /// Max |ours − official| (∞ on a shape mismatch).
+    /// Max |ours − official| (∞ on a shape mismatch or a tensor on one side only).
     pub max_diff: f64,
     /// The allowed difference; `None` = exact.
     pub tolerance: Option<f64>,
-    /// Whether the shapes agreed.
+    /// Whether both sides have the tensor, of one shape.
     pub shape_ok: bool,
     /// Where the largest difference is, when both tensors are numbers of one shape: so that a
     /// failure that does not recur (a flaky run) still says which element and by how much.
@@ -415,6 +433,11 @@ impl Comparison {
         Self { name: name.into(), max_diff, tolerance, shape_ok, worst }
     }
 
+    /// A tensor present on one side only: always failed.
+    pub fn missing(name: String) -> Self {
+        Self { name, max_diff: f64::INFINITY, tolerance: Some(0.0), shape_ok: false, worst: None }
+    }
+
     /// Within tolerance (exact ones must be 0).
     pub fn passed(&self) -> bool {
         self.shape_ok && self.max_diff <= self.tolerance.unwrap_or(0.0)
@@ -434,7 +457,7 @@ impl fmt::Display for Comparison {
                 _ => Ok(()),
             }
         } else {
-            write!(f, "{verdict:4} {:<60} shape mismatch", self.name)
+            write!(f, "{verdict:4} {:<60} not comparable: missing on one side, or another shape", self.name)
         }
     }
 }
@@ -547,5 +570,22 @@ mod tests {
         assert!(comparison.to_string().ends_with("at [1, 1]: ours 4.5e0, official 4e0"), "{comparison}");
         // A passing one keeps the line short.
         assert!(!Comparison::of("t", &ours, &official, Some(1.0)).to_string().contains(" at "));
+    }
+
+    #[test]
+    fn a_trace_is_checked_both_ways() {
+        let fixture = Fixture::load("pecnet").expect("the pecnet fixture");
+        let x = fixture.io("hook.X").expect("X");
+        let invented = Tensor::zeros([1], (Kind::Float, tch::Device::Cpu));
+        let trace = [("hook.X".to_string(), x), ("hook.pre.invented".to_string(), &invented)];
+        let report = fixture.compare_trace(trace, &["hook.pre."]);
+        let failed: Vec<&str> = report.comparisons.iter().filter(|c| !c.passed()).map(|c| c.name.as_str()).collect();
+        let untraced = fixture.io_names().filter(|n| n.starts_with("hook.pre.")).count();
+        assert!(untraced > 0, "the fixture has hook.pre.* tensors");
+        // hook.X agrees with itself; the invented name and every untraced hook fail.
+        assert_eq!(failed.len(), 1 + untraced, "{report}");
+        assert!(failed.contains(&"hook.pre.invented (traced, but the fixture has no such tensor)"));
+        assert!(failed.contains(&"hook.pre.mask (in the fixture, not traced)"));
+        assert!(!report.passed());
     }
 }

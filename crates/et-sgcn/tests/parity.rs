@@ -1,6 +1,6 @@
 //! ET-SGCN against the official code's tensors (`tests/fixtures/parity/sgcn`, README there).
 
-use et_parity::{Comparison, Fixture, Report, check_backbone};
+use et_parity::{Fixture, Report, check_backbone};
 use et_sgcn::{EtSgcn, SceneGraph, SgcnConfig};
 use tch::Device;
 use tch::nn::VarStore;
@@ -38,23 +38,7 @@ fn every_sgcn_intermediate_matches_the_official_hooks() {
 
     let (out, traced) = tch::no_grad(|| backbone.forward_traced(x)).expect("forward");
     report.extend([fixture.compare("hook.raw_out", &out).expect("compare")]);
-    let hooks: Vec<&str> = fixture.io_names().filter(|n| n.starts_with("hook.bb.")).collect();
-    for name in &hooks {
-        let path = name.trim_start_matches("hook.bb.");
-        report.extend([match traced.get(path) {
-            Some(ours) => fixture.compare(name, ours).expect("compare"),
-            None => Comparison {
-                name: format!("{name} (not traced)"),
-                max_diff: f64::INFINITY,
-                tolerance: Some(0.0),
-                shape_ok: false,
-                worst: None,
-            },
-        }]);
-    }
-    // Every traced tensor is an official hook (no names invented on our side).
-    for path in traced.keys() {
-        assert!(hooks.contains(&format!("hook.bb.{path}").as_str()), "{path} is traced but has no official hook");
-    }
+    let traced = traced.iter().map(|(path, tensor)| (format!("hook.bb.{path}"), tensor));
+    report.extend(fixture.compare_trace(traced, &["hook.bb."]).comparisons);
     report.assert_passed();
 }
