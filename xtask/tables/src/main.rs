@@ -143,8 +143,10 @@ enum Table {
 }
 
 fn main() -> anyhow::Result<()> {
+    // Parsed first, so that `--help` and a mistyped command print no provenance warning.
+    let cli = Cli::parse();
     provenance::record_start();
-    match Cli::parse().command {
+    match cli.command {
         Command::Reproduce { table: Table::Table1(args) } => table1::run(&args),
         #[cfg(feature = "torch")]
         Command::Reproduce { table: Table::Table2(args) } => table2::run(&args),
