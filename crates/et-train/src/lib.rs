@@ -55,7 +55,7 @@ pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};
 pub use state_cache::{CacheOutcome, StateCache};
 pub use trainer::{
-    ObsNoise, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device, load_split, load_split_with,
-    load_trained, prepare_collated, prepare_scenes, select_pedestrians, to_model_units, train, train_collated_epoch,
-    train_epoch,
+    NoiseTarget, ObsNoise, RunOptions, ScenePrediction, TrainSummary, Trained, build_model, device, load_split,
+    load_split_with, load_trained, prepare_collated, prepare_scenes, select_pedestrians, to_model_units, train,
+    train_collated_epoch, train_epoch,
 };

@@ -810,8 +810,9 @@ pub fn select_pedestrians(metrics: PedMetrics, keep: &[bool]) -> PedMetrics {
 }
 
 /// Test-time observation noise (the paper's Table 6): i.i.d. zero-mean Gaussian noise of standard
-/// deviation `sigma` added to every observed absolute coordinate (x and y of all `obs_len` steps)
-/// before the forward pass. The ground truth is left as it is and nothing is retrained.
+/// deviation `sigma` added, before the forward pass, to what [`NoiseTarget`] names (by default
+/// every observed absolute coordinate: x and y of all `obs_len` steps). The ground truth is left
+/// as it is and nothing is retrained.
 ///
 /// The noise has a generator of its own (xoshiro256++ seeded with `seed`), independent of
 /// libtorch's generator that the Euclidean baseline samples its futures from: one stream per
@@ -825,6 +826,24 @@ pub struct ObsNoise {
     pub sigma: f64,
     /// Seed of the noise generator.
     pub seed: u64,
+    /// What the noise is added to.
+    pub target: NoiseTarget,
+}
+
+/// What [`ObsNoise`] perturbs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseTarget {
+    /// Every observed absolute coordinate, `obs_len` draws per axis: the reference's Table 6
+    /// (reference §7). A model that reads displacements sees noise of σ√2 on each, and its
+    /// sampled futures start from a perturbed last position.
+    #[default]
+    Positions,
+    /// Each of the `obs_len − 1` observed displacements, `obs_len − 1` draws per axis, with the
+    /// last observed position kept: a model that reads displacements (the Euclidean originals)
+    /// sees noise of σ on each, and its futures start from the true position. The earlier
+    /// positions move by the accumulated draws, so the ET descriptor sees the same perturbed path.
+    Displacements,
 }
 
 impl ObsNoise {
@@ -838,10 +857,28 @@ impl ObsNoise {
         let mut noisy = obs.clone();
         let (n, t, d) = obs.dim();
         for p in 0..n {
-            for s in 0..t {
-                for c in 0..d {
-                    let z: f64 = rng.sample(StandardNormal);
-                    noisy[[p, s, c]] += self.sigma * z;
+            match self.target {
+                NoiseTarget::Positions => {
+                    for s in 0..t {
+                        for c in 0..d {
+                            let z: f64 = rng.sample(StandardNormal);
+                            noisy[[p, s, c]] += self.sigma * z;
+                        }
+                    }
+                }
+                NoiseTarget::Displacements => {
+                    // Draw ε_s for the displacement into step s (s = 1 … t−1), then walk back from
+                    // the kept last position: offset_{s−1} = offset_s − ε_s.
+                    let draws: Vec<Vec<f64>> = (1..t)
+                        .map(|_| (0..d).map(|_| self.sigma * rng.sample::<f64, _>(StandardNormal)).collect())
+                        .collect();
+                    let mut offset = vec![0.0; d];
+                    for s in (1..t).rev() {
+                        for c in 0..d {
+                            offset[c] -= draws[s - 1][c];
+                            noisy[[p, s - 1, c]] += offset[c];
+                        }
+                    }
                 }
             }
         }

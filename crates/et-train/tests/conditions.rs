@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use et_train::{ObsNoise, RunOptions, ScenePrediction, Space, TrainConfig, Trained, load_trained, train};
+use et_train::{NoiseTarget, ObsNoise, RunOptions, ScenePrediction, Space, TrainConfig, Trained, load_trained, train};
 
 const TEST_SCENES: usize = 40;
 
@@ -132,13 +132,58 @@ fn zero_noise_is_the_clean_test_exactly() {
         let test = model.test_split(Some(TEST_SCENES)).expect("loads");
         let seed = model.config.seed;
         let clean = model.test_predictions(Some(TEST_SCENES), seed).expect("tests");
-        let zero = model.predictions_on(&test, seed, Some(ObsNoise { sigma: 0.0, seed: 11 })).expect("tests");
+        let zero = model
+            .predictions_on(&test, seed, Some(ObsNoise { sigma: 0.0, seed: 11, target: NoiseTarget::Positions }))
+            .expect("tests");
         assert_eq!(preds(&zero), preds(&clean), "{space:?}");
         for (z, c) in zero.iter().zip(&clean) {
             assert_eq!(z.noisy_obs.as_ref(), Some(&c.obs));
             assert!(c.noisy_obs.is_none());
         }
     }
+}
+
+#[test]
+fn displacement_noise_moves_each_observed_step_by_sigma_and_keeps_the_last_position() {
+    let model = trained(Space::Euclidean);
+    let test = model.test_split(Some(TEST_SCENES)).expect("loads");
+    let seed = model.config.seed;
+    let sigma = 0.05;
+    let noise = |target| Some(ObsNoise { sigma, seed: 4, target });
+    let moved = model.predictions_on(&test, seed, noise(NoiseTarget::Displacements)).expect("tests");
+    let (mut step_noise, mut position_offsets) = (Vec::new(), Vec::new());
+    for scene in &moved {
+        let input = scene.noisy_obs.as_ref().expect("perturbed");
+        let offset = input - &scene.obs;
+        let t = offset.shape()[1];
+        // The last observed position, where the futures start, is the true one.
+        assert!(offset.slice(ndarray::s![.., t - 1, ..]).iter().all(|&d| d == 0.0));
+        // Each displacement moves by one draw: the offsets' successive differences.
+        for s in 1..t {
+            let step = &offset.slice(ndarray::s![.., s, ..]) - &offset.slice(ndarray::s![.., s - 1, ..]);
+            step_noise.extend(step.iter().copied());
+        }
+        position_offsets.extend(offset.slice(ndarray::s![.., 0, ..]).iter().copied());
+    }
+    let std = |v: &[f64]| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        (mean, (v.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+    };
+    let (mean, step_std) = std(&step_noise);
+    let n = step_noise.len() as f64;
+    assert!(
+        n > 1000.0 && mean.abs() < 4.0 * sigma / n.sqrt() && (step_std / sigma - 1.0).abs() < 0.1,
+        "{n} {mean} {step_std}"
+    );
+    // The first position carries all 7 draws: σ√7.
+    let (_, first_std) = std(&position_offsets);
+    assert!((first_std / (sigma * 7f64.sqrt()) - 1.0).abs() < 0.2, "{first_std}");
+    // Not the default target's draw, and each target repeats with its seed.
+    let positions = model.predictions_on(&test, seed, noise(NoiseTarget::Positions)).expect("tests");
+    assert_ne!(moved[0].noisy_obs, positions[0].noisy_obs);
+    let again = model.predictions_on(&test, seed, noise(NoiseTarget::Displacements)).expect("tests");
+    assert_eq!(preds(&again), preds(&moved));
 }
 
 #[test]
@@ -149,7 +194,9 @@ fn the_noise_is_gaussian_on_the_observation_only_and_its_seed_repeats_it() {
         let seed = model.config.seed;
         let clean = model.predictions_on(&test, seed, None).expect("tests");
         let run = |sigma: f64, noise_seed: u64| {
-            model.predictions_on(&test, seed, Some(ObsNoise { sigma, seed: noise_seed })).expect("tests")
+            model
+                .predictions_on(&test, seed, Some(ObsNoise { sigma, seed: noise_seed, target: NoiseTarget::Positions }))
+                .expect("tests")
         };
         let (a, again, other) = (run(0.05, 1), run(0.05, 1), run(0.05, 2));
         // The same seed repeats the draw and the predictions; another seed differs.

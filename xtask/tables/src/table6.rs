@@ -2,14 +2,15 @@
 //! clean and with i.i.d. Gaussian noise of σ ∈ {0.02, 0.05, 0.10} m added to all 8 observed
 //! absolute coordinates before the forward pass (ground truth unchanged, no retraining), over
 //! several noise seeds: mean ± std over the seeds, in Euclidean and ET space, with the Diff row
-//! (no noise − the largest σ).
+//! (no noise − the largest σ). `--noise-on displacements` perturbs the observed displacements
+//! instead, with the last position kept, and writes `table6-displacements.{md,json}`.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use et_train::{ObsNoise, Trained};
+use et_train::{NoiseTarget, ObsNoise, Trained};
 use serde_json::{Value, json};
 
 use crate::cells::space_name;
@@ -28,6 +29,49 @@ pub struct Args {
     /// Noise seeds, comma-separated: one test pass per σ and seed.
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
     noise_seeds: Vec<u64>,
+    /// What the noise is added to: every observed absolute coordinate (the reference's Table 6),
+    /// or each observed displacement with the last position kept (how the originals' displacement
+    /// input could have been perturbed; written to `table6-displacements.{md,json}`).
+    #[arg(long, value_enum, default_value_t = NoiseOn::Positions)]
+    noise_on: NoiseOn,
+}
+
+/// The command line's names of [`NoiseTarget`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum NoiseOn {
+    /// All 8 observed absolute x and y.
+    Positions,
+    /// The 7 observed displacements, the last observed position kept.
+    Displacements,
+}
+
+impl NoiseOn {
+    fn target(self) -> NoiseTarget {
+        match self {
+            NoiseOn::Positions => NoiseTarget::Positions,
+            NoiseOn::Displacements => NoiseTarget::Displacements,
+        }
+    }
+
+    /// The report's file name.
+    fn table(self) -> &'static str {
+        match self {
+            NoiseOn::Positions => "table6",
+            NoiseOn::Displacements => "table6-displacements",
+        }
+    }
+
+    /// The report header's description of the perturbation.
+    fn described(self) -> &'static str {
+        match self {
+            NoiseOn::Positions => "added to all 8 observed absolute x and y",
+            NoiseOn::Displacements => {
+                "added to each of the 7 observed displacements (x and y), the last observed position \
+                 kept and the earlier ones moved by the accumulated draws (`--noise-on displacements`; \
+                 the reference adds it to the 8 positions)"
+            }
+        }
+    }
 }
 
 /// The row label of a σ, as the paper prints it.
@@ -47,14 +91,20 @@ fn pass(trained: &Trained, test: &et_data::SplitData, noise: Option<ObsNoise>) -
 }
 
 /// What Table 6 measures on one cell: the clean test and one pass per σ and noise seed.
-pub fn evaluate_cell(trained: &Trained, limit: Option<usize>, sigmas: &[f64], seeds: &[u64]) -> Result<Value> {
+pub fn evaluate_cell(
+    trained: &Trained,
+    limit: Option<usize>,
+    sigmas: &[f64],
+    seeds: &[u64],
+    target: NoiseTarget,
+) -> Result<Value> {
     let test = trained.test_split(limit)?;
     let clean = pass(trained, &test, None)?;
     let mut noisy = Vec::new();
     for &sigma in sigmas {
         let mut values = Vec::new();
         for &seed in seeds {
-            values.push(pass(trained, &test, Some(ObsNoise { sigma, seed }))?);
+            values.push(pass(trained, &test, Some(ObsNoise { sigma, seed, target }))?);
         }
         noisy.push(json!({
             "sigma": sigma, "seeds": seeds,
@@ -69,7 +119,7 @@ pub fn evaluate_cell(trained: &Trained, limit: Option<usize>, sigmas: &[f64], se
 /// the table.
 pub fn run(args: &Args) -> Result<()> {
     let (md, value) = build(args)?;
-    finish(&md, value, &args.ablation.path("table6"), !args.ablation.report_only)
+    finish(&md, value, &args.ablation.path(args.noise_on.table()), !args.ablation.report_only)
 }
 
 /// The report's markdown and JSON.
@@ -93,8 +143,8 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     for (cell, record) in &finished {
         let t = Instant::now();
         let trained = ab.load(cell)?;
-        let mut value =
-            evaluate_cell(&trained, ab.scene_limit, &sigmas, &args.noise_seeds).with_context(|| cell.name())?;
+        let mut value = evaluate_cell(&trained, ab.scene_limit, &sigmas, &args.noise_seeds, args.noise_on.target())
+            .with_context(|| cell.name())?;
         let space = space_name(cell.space);
         let clean =
             [value["clean"]["ade"].as_f64().unwrap_or(f64::NAN), value["clean"]["fde"].as_f64().unwrap_or(f64::NAN)];
@@ -138,14 +188,14 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let seeds: Vec<String> = args.noise_seeds.iter().map(u64::to_string).collect();
     let mut md = format!(
         "# Table 6 ({title}): Gaussian noise on the observation (ADE/FDE, m)\n\n\
-         `{}`. Each entry: ours / paper. Noise: i.i.d. N(0, σ²) added to all 8 observed absolute x \
-         and y before the forward pass, test time only (ground truth unchanged, no retraining); \
+         `{}`. Each entry: ours / paper. Noise: i.i.d. N(0, σ²) {} before the forward pass, test time only (ground truth unchanged, no retraining); \
          rows σ = {} m, each mean ± std (sample) over noise seeds {}. `-` = no noise; Diff = `-` − \
          σ {}. Every pass samples the Euclidean futures with the cell's training seed (its own \
          test's draw) and draws the noise from a generator of its own (xoshiro256++ seeded with \
          the noise seed, the same standard normals scaled by each σ): the ± is the noise draw's \
          alone. AVG = mean of the five scenes, per noise seed. No training. docs/ablations.md.\n\n",
         command_line(),
+        args.noise_on.described(),
         sigmas.iter().map(|s| label(*s)).collect::<Vec<_>>().join(", "),
         seeds.join(", "),
         label(*sigmas.last().expect("a σ")),
@@ -173,7 +223,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let wall = started.elapsed().as_secs_f64();
     let value = json!({
         "backbone": ab.backbone, "snapshot": ab.snapshot, "scene_limit": ab.scene_limit, "sigmas": sigmas,
-        "noise_seeds": args.noise_seeds, "evaluations": evaluations, "averages": averages,
+        "noise_seeds": args.noise_seeds, "noise_on": args.noise_on.target(), "evaluations": evaluations, "averages": averages,
         "missing": missing, "cells": records, "provenance": provenance(wall, json!({})),
     });
     Ok((md, value))
@@ -185,7 +235,12 @@ mod tests {
     use crate::table5::tests::{args as ablation_args, row, tiny_cells};
 
     fn args(limit: usize) -> Args {
-        Args { ablation: ablation_args(tiny_cells(), limit), sigmas: vec![0.10, 0.02], noise_seeds: vec![0, 1, 2] }
+        Args {
+            ablation: ablation_args(tiny_cells(), limit),
+            sigmas: vec![0.10, 0.02],
+            noise_seeds: vec![0, 1, 2],
+            noise_on: NoiseOn::Positions,
+        }
     }
 
     #[test]
@@ -222,6 +277,32 @@ mod tests {
             assert_eq!(ade.len(), 3);
             assert!(ade.iter().all(|&a| a != m.ade), "noise changes the metrics: {ade:?} vs {}", m.ade);
             assert!(ade[0] != ade[1] && ade[1] != ade[2], "each seed its own draw: {ade:?}");
+        }
+    }
+
+    #[test]
+    fn displacement_noise_is_its_own_report_with_its_own_draws() {
+        let mut a = args(10);
+        a.noise_on = NoiseOn::Displacements;
+        let (md, value) = build(&a).expect("report");
+        assert!(md.contains("7 observed displacements"), "{md}");
+        assert_eq!(value["noise_on"], "displacements");
+        let file = a.ablation.path(a.noise_on.table());
+        assert!(
+            file.file_name().and_then(|f| f.to_str()).is_some_and(|f| f.starts_with("table6-displacements")),
+            "{file:?}"
+        );
+        let (_, positions) = build(&args(10)).expect("report");
+        assert_eq!(positions["noise_on"], "positions");
+        for (d, p) in value["evaluations"]
+            .as_array()
+            .expect("cells")
+            .iter()
+            .zip(positions["evaluations"].as_array().expect("cells"))
+        {
+            // The same clean test, other noisy passes.
+            assert_eq!(d["clean"], p["clean"]);
+            assert_ne!(d["noisy"][0]["ade"], p["noisy"][0]["ade"]);
         }
     }
 
