@@ -393,6 +393,18 @@ impl Cell {
         }))
     }
 
+    /// The finished full-recipe cell that makes this early-stopped one redundant: the same
+    /// backbone, space, variant, dataset and seed trained by every epoch of its recipe, whose
+    /// checkpoint an early stop could at best have selected too (docs/early-stopping.md). `None`
+    /// for a full-recipe cell, or when its full-recipe twin has not finished.
+    pub fn full_recipe_twin(&self, cells_dir: &Path, epochs: Option<usize>) -> Result<Option<Cell>> {
+        if self.patience.is_none() {
+            return Ok(None);
+        }
+        let twin = Cell { patience: None, ..self.clone() };
+        Ok(twin.is_done(cells_dir, epochs)?.then_some(twin))
+    }
+
     /// The cell's result, if it finished.
     pub fn finished(&self, cells_dir: &Path) -> Result<Option<Value>> {
         let path = cells_dir.join(self.name()).join("cell.json");
@@ -411,11 +423,12 @@ pub fn cell_command(cell: &Cell, epochs: Option<usize>, device: &str, cells_dir:
     format!("cargo xtask cell {} --device {device} --cells-dir {}{epochs}", cell.name(), cells_dir.display())
 }
 
-/// [`cell_command`] for every cell that has not finished, in order.
+/// [`cell_command`] for every cell that has not finished, in order, leaving out early-stopped
+/// cells whose full-recipe twin has finished ([`Cell::full_recipe_twin`]).
 pub fn missing_commands(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str) -> Result<Vec<String>> {
     let mut commands = Vec::new();
     for cell in cells {
-        if !cell.is_done(cells_dir, epochs)? {
+        if !cell.is_done(cells_dir, epochs)? && cell.full_recipe_twin(cells_dir, epochs)?.is_none() {
             commands.push(cell_command(cell, epochs, device, cells_dir));
         }
     }
@@ -431,7 +444,8 @@ pub fn list_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, dev
 }
 
 /// Trains and tests every cell that has not finished: in this process with `jobs` = 1, else
-/// one child process per cell, `jobs` at a time. Returns the names of the cells that failed.
+/// one child process per cell, `jobs` at a time; an early-stopped cell whose full-recipe twin
+/// has finished is skipped, saying so. Returns the names of the cells that failed.
 pub fn run_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, device: &str, jobs: usize) -> Vec<String> {
     let queue = Mutex::new(cells.iter());
     let failures = Mutex::new(Vec::new());
@@ -443,10 +457,14 @@ pub fn run_missing(cells: &[Cell], cells_dir: &Path, epochs: Option<usize>, devi
                     // whole cell and serialise the jobs.
                     let next = queue.lock().expect("queue").next();
                     let Some(cell) = next else { break };
-                    let outcome = if jobs <= 1 {
-                        run_cell(cell, cells_dir, epochs, device)
-                    } else {
-                        run_cell_process(cell, cells_dir, epochs, device)
+                    let outcome = match cell.full_recipe_twin(cells_dir, epochs) {
+                        Ok(Some(twin)) => {
+                            eprintln!("{}: skipped, the full-recipe cell {} has finished", cell.name(), twin.name());
+                            Ok(())
+                        }
+                        Err(e) => Err(e),
+                        Ok(None) if jobs <= 1 => run_cell(cell, cells_dir, epochs, device),
+                        Ok(None) => run_cell_process(cell, cells_dir, epochs, device),
                     };
                     if let Err(e) = outcome {
                         eprintln!("{}: {e:#}", cell.name());
@@ -676,6 +694,19 @@ mod tests {
         // Unfinished (fewer epochs, no early stop) is still listed.
         std::fs::write(cells_dir.join("lbebm-et-hotel-s0-p20/cell.json"), r#"{"epochs": 3}"#).expect("writes");
         assert_eq!(missing_commands(&cells, &cells_dir, None, "cpu").expect("lists").len(), 2);
+        // A finished full-recipe run of the same seed makes the early-stopped cell redundant; an
+        // unfinished one does not.
+        let full = cells_dir.join("lbebm-et-eth-s0");
+        std::fs::create_dir_all(&full).expect("dir");
+        std::fs::write(full.join("cell.json"), r#"{"epochs": 255}"#).expect("writes");
+        assert_eq!(missing_commands(&cells, &cells_dir, None, "cpu").expect("lists").len(), 2);
+        assert_eq!(cell("eth").full_recipe_twin(&cells_dir, None).expect("reads"), None);
+        std::fs::write(full.join("cell.json"), r#"{"epochs": 256}"#).expect("writes");
+        let listed = missing_commands(&cells, &cells_dir, None, "cpu").expect("lists");
+        assert_eq!(listed.len(), 1);
+        assert!(listed[0].contains("lbebm-et-hotel-s0-p20"), "{}", listed[0]);
+        let twin = cell("eth").full_recipe_twin(&cells_dir, None).expect("reads").expect("finished");
+        assert_eq!(twin.name(), "lbebm-et-eth-s0");
     }
 
     #[test]

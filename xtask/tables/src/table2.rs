@@ -83,7 +83,9 @@ pub fn run(args: &Args) -> Result<()> {
 /// Every finished cell of the given backbones on the given datasets, any seed, in name order; the
 /// models' own cells only (Table 4's ablation variants are not a backbone's result), except that
 /// ET-AgentFormer cells with attention within each scene ([`Variant::SceneAttention`]) stand in
-/// for a scene where no cell of the reference's cost has finished (reports mark them ◇).
+/// for a scene where no cell of the reference's cost has finished (reports mark them ◇). A seed
+/// counts once: where it finished both by the full recipe and early-stopped (`…-p<P>`), only the
+/// full recipe's cell is kept, since two runs of one seed are not two seeds.
 pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -> Result<Vec<Value>> {
     let mut finished = Vec::new();
     let Ok(entries) = std::fs::read_dir(cells_dir) else { return Ok(finished) };
@@ -112,7 +114,21 @@ pub fn finished_cells(cells_dir: &Path, backbones: &[&str], datasets: &[&str]) -
     let stand_ins: Vec<Value> =
         stand_ins.into_iter().filter(|(cell, _)| !has_reference(cell, &finished)).map(|(_, value)| value).collect();
     finished.extend(stand_ins);
-    Ok(finished)
+    Ok(one_per_seed(finished))
+}
+
+/// The records with every early-stopped one dropped whose full-recipe twin (the same cell with
+/// no patience) is among them; records that name no cell are kept.
+fn one_per_seed(records: Vec<Value>) -> Vec<Value> {
+    let full_recipe: Vec<Cell> =
+        records.iter().filter_map(Cell::of_record).filter(|cell| cell.patience.is_none()).collect();
+    records
+        .into_iter()
+        .filter(|record| {
+            Cell::of_record(record)
+                .is_none_or(|cell| cell.patience.is_none() || !full_recipe.contains(&Cell { patience: None, ..cell }))
+        })
+        .collect()
 }
 
 /// Finished cells grouped by `(backbone, dataset, space)`.
@@ -355,6 +371,31 @@ mod tests {
         }
         let finished = finished_cells(root.path(), &["sgcn"], &SCENES).expect("reads");
         assert_eq!(finished, vec![serde_json::json!({"name": "sgcn-et-univ-s0-p20"})]);
+    }
+
+    #[test]
+    fn a_seed_trained_both_by_the_full_recipe_and_early_stopped_counts_once_as_the_full_recipe() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let names = ["lbebm-et-eth-s0", "lbebm-et-eth-s0-p20", "lbebm-et-eth-s1-p20", "lbebm-et-hotel-s0-p20"];
+        for (name, ade) in names.into_iter().zip([0.3, 0.9, 0.5, 0.2]) {
+            let cell = Cell::parse(name).expect("parses");
+            let config = serde_json::to_value(cell.config(None).expect("config")).expect("serialises");
+            let record = json!({
+                "backbone": "lbebm", "space": "et", "dataset": cell.dataset, "seed": cell.seed,
+                "patience": cell.patience, "config": config, "ade": ade, "fde": 0.5,
+            });
+            let dir = root.path().join(name);
+            std::fs::create_dir_all(&dir).expect("mkdir");
+            std::fs::write(dir.join("cell.json"), record.to_string()).expect("write");
+        }
+        let finished = finished_cells(root.path(), &["lbebm"], &SCENES).expect("reads");
+        let kept: Vec<String> = finished.iter().map(|c| Cell::of_record(c).expect("a cell").name()).collect();
+        assert_eq!(kept, ["lbebm-et-eth-s0", "lbebm-et-eth-s1-p20", "lbebm-et-hotel-s0-p20"]);
+        let data = Finished::new(&finished);
+        // Seeds 0 (full recipe) and 1, not the early-stopped rerun of seed 0.
+        let (mean, _, count) = data.metric("lbebm", "eth", "et", "ade").expect("eth");
+        assert_eq!(count, 2);
+        assert!((mean - 0.4).abs() < 1e-12, "{mean}");
     }
 
     #[test]
