@@ -2,17 +2,15 @@
 //! README there): a collated batch of 3 zara1 scenes, N = 39.
 
 use et_agentformer::{AgentformerConfig, EtAgentformer};
-use et_backbone::{Backbone, EtInput};
 use et_parity::{Fixture, check_backbone};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 fn loaded(fixture: &Fixture) -> (VarStore, EtAgentformer) {
-    let mut vars = VarStore::new(Device::Cpu);
-    let backbone = EtAgentformer::new(&vars.root(), 6, 20, &AgentformerConfig::default());
     // Every official parameter and both `pe` buffers are built: nothing is left out.
-    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    (vars, backbone)
+    fixture
+        .official_backbone(|path| EtAgentformer::new(path, 6, 20, &AgentformerConfig::default()), &[])
+        .expect("weights map 1:1")
 }
 
 #[test]
@@ -26,9 +24,7 @@ fn et_agentformer_matches_the_official_forward_loss_and_gradients() {
 fn every_recorded_intermediate_matches_the_official_one() {
     let fixture = Fixture::load("agentformer").expect("fixture");
     let (_vars, backbone) = loaded(&fixture);
-    let x = fixture.io("hook.X").expect("X").shallow_clone();
-    let sizes = Vec::<i64>::try_from(fixture.io("in.scene_sizes").expect("sizes")).expect("i64");
-    let input = EtInput { prepared: backbone.prepare(&x, &sizes), x, scene_sizes: sizes };
+    let input = fixture.backbone_input(&backbone).expect("input");
     let traced = backbone.forward_traced(&input).expect("traced forward");
     // The fixture does not record the decoder's attention weights.
     let recorded = traced

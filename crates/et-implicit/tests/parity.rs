@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 
-use et_backbone::{Backbone, EtInput};
+use et_backbone::Backbone;
 use et_implicit::{EtImplicit, ImplicitConfig};
 use et_model::EigenTrajectory;
 use et_parity::{Comparison, Fixture, Report, check_backbone};
@@ -22,18 +22,10 @@ const USED_ZONES: [i64; 2] = [2, 3];
 
 /// The bridge with the official weights, in its own store.
 fn official_backbone(fixture: &Fixture) -> (VarStore, EtImplicit) {
-    let mut vars = VarStore::new(Device::Cpu);
-    let backbone = EtImplicit::new(&vars.root(), 6, 20, &ImplicitConfig::default());
     // Every official parameter is built, unused cells and `noise_w` included.
-    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    (vars, backbone)
-}
-
-/// The fixture's ET input, as one scene.
-fn fixture_input(fixture: &Fixture) -> EtInput {
-    let x = fixture.io("hook.X").expect("X").shallow_clone();
-    let n = x.size()[1];
-    EtInput { prepared: Vec::new(), x, scene_sizes: vec![n] }
+    fixture
+        .official_backbone(|path| EtImplicit::new(path, 6, 20, &ImplicitConfig::default()), &[])
+        .expect("weights map 1:1")
 }
 
 /// A zone's pedestrians, in pedestrian order.
@@ -77,7 +69,7 @@ fn et_implicit_matches_the_official_forward_loss_and_gradients() {
 fn every_stream_intermediate_matches_the_official_one() {
     let fixture = Fixture::load("implicit").expect("fixture");
     let (_vars, backbone) = official_backbone(&fixture);
-    let input = fixture_input(&fixture);
+    let input = fixture.backbone_input(&backbone).expect("input");
     let zones: Vec<i64> = Vec::try_from(backbone.zones(&input.x)).expect("zones");
     assert_eq!(zones, FIXTURE_ZONES);
 
@@ -99,7 +91,7 @@ fn every_stream_intermediate_matches_the_official_one() {
 fn nonzero_stream_weights_mix_the_official_streams() {
     let fixture = Fixture::load("implicit").expect("fixture");
     let (vars, backbone) = official_backbone(&fixture);
-    let input = fixture_input(&fixture);
+    let input = fixture.backbone_input(&backbone).expect("input");
     let tol = |name: &str| {
         fixture.tolerance(&format!("hook.bb.implicit_cells.{name}")).expect("tolerance").expect("a float tensor")
     };

@@ -1,42 +1,31 @@
 //! ET-LB-EBM against the official code's tensors (`tests/fixtures/parity/lbebm`, README there).
 
-use et_backbone::EtInput;
 use et_lbebm::{EtLbebm, LbebmConfig};
-use et_parity::{Fixture, Report, check_backbone};
-use tch::Device;
+use et_parity::{Fixture, check_backbone};
 use tch::nn::VarStore;
 
-fn fixture() -> Fixture {
-    Fixture::load("lbebm").expect("fixture")
-}
-
-/// The fixture's batch sizes: 3 scenes of [12, 13, 14] pedestrians, collated.
-fn scene_sizes(fixture: &Fixture) -> Vec<i64> {
-    Vec::try_from(fixture.io("in.scene_sizes").expect("scene sizes")).expect("int64 sizes")
+/// The fixture and the bridge with its official weights: every official parameter is built, the
+/// unused pooling, CVAE and EBM modules included.
+fn official() -> (Fixture, VarStore, EtLbebm) {
+    let fixture = Fixture::load("lbebm").expect("fixture");
+    let (vars, backbone) = fixture
+        .official_backbone(|path| EtLbebm::new(path, 6, 20, &LbebmConfig::default()), &[])
+        .expect("weights map 1:1");
+    (fixture, vars, backbone)
 }
 
 #[test]
 fn et_lbebm_matches_the_official_forward_loss_and_gradients() {
-    let fixture = fixture();
-    let mut vars = VarStore::new(Device::Cpu);
-    let backbone = EtLbebm::new(&vars.root(), 6, 20, &LbebmConfig::default());
-    // Every official parameter is built, the unused pooling, CVAE and EBM modules included.
-    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
+    let (fixture, vars, backbone) = official();
     check_backbone(&fixture, Box::new(backbone), &vars).expect("parity run").assert_passed();
 }
 
 #[test]
 fn every_sub_module_matches_the_official_hooks() {
-    let fixture = fixture();
-    let mut vars = VarStore::new(Device::Cpu);
-    let backbone = EtLbebm::new(&vars.root(), 6, 20, &LbebmConfig::default());
-    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    let x = fixture.io("hook.X").expect("X").shallow_clone();
-    let input = EtInput { x, prepared: Vec::new(), scene_sizes: scene_sizes(&fixture) };
+    let (fixture, _vars, backbone) = official();
+    // The fixture's batch: 3 scenes of [12, 13, 14] pedestrians, collated.
+    let input = fixture.backbone_input(&backbone).expect("input");
     let (out, trace) = tch::no_grad(|| backbone.forward_traced(&input)).expect("forward");
-    let mut report = Report::default();
-    report.extend([fixture.compare("hook.post_out", &out).expect("compare")]);
-    let trace = trace.iter().map(|(name, tensor)| (format!("hook.{name}"), tensor));
-    report.extend(fixture.compare_trace(trace, &["hook.bb.", "hook.pre."]).comparisons);
-    report.assert_passed();
+    let report = fixture.compare_forward("hook.post_out", &out, &trace, &["hook.bb.", "hook.pre."]);
+    report.expect("compare").assert_passed();
 }

@@ -21,6 +21,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use et_anchors::{Anchors, SpaceAnchors};
+use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtDescriptor, EtSpace, NormMode, TruncatedBasis};
 use et_model::{EigenTrajectory, EtState};
 use ndarray::{Array2, Array3};
@@ -196,6 +197,47 @@ impl Fixture {
         let sizes: Vec<i64> = Vec::try_from(self.io("in.scene_sizes")?.to_kind(Kind::Int64))
             .map_err(|e| Error::Mapping(format!("in.scene_sizes: {e}")))?;
         Ok((array("in.obs_traj")?, array("in.pred_traj")?, sizes))
+    }
+
+    /// A backbone built by `build` in a fresh CPU [`VarStore`], with the official weights loaded
+    /// into it ([`load_backbone_weights`](Self::load_backbone_weights) with `not_built`).
+    pub fn official_backbone<B>(
+        &self,
+        build: impl FnOnce(&tch::nn::Path) -> B,
+        not_built: &[&str],
+    ) -> Result<(VarStore, B)> {
+        let mut vars = VarStore::new(tch::Device::Cpu);
+        let backbone = build(&vars.root());
+        self.load_backbone_weights(&mut vars, not_built)?;
+        Ok((vars, backbone))
+    }
+
+    /// The backbone's input as the official code fed it: `hook.X` with the batch's scene sizes
+    /// (`in.scene_sizes`), prepared by `backbone`.
+    ///
+    /// # Shapes
+    /// → `x` `(k + 2, N)`, sizes summing to N.
+    pub fn backbone_input(&self, backbone: &dyn Backbone) -> Result<EtInput> {
+        let x = self.io("hook.X")?.shallow_clone();
+        let (_, _, scene_sizes) = self.batch()?;
+        Ok(EtInput { prepared: backbone.prepare(&x, &scene_sizes), x, scene_sizes })
+    }
+
+    /// Compares a traced forward pass: `output` with the io tensor `output_name`, and the
+    /// intermediates of `trace` (the fixture's names without their `hook.` prefix) both ways as
+    /// [`compare_trace`](Self::compare_trace) does for `hooks`.
+    pub fn compare_forward(
+        &self,
+        output_name: &str,
+        output: &Tensor,
+        trace: &[(String, Tensor)],
+        hooks: &[&str],
+    ) -> Result<Report> {
+        let mut report = Report::default();
+        report.push(self.compare(output_name, output)?);
+        let trace = trace.iter().map(|(name, tensor)| (format!("hook.{name}"), tensor));
+        report.extend(self.compare_trace(trace, hooks).comparisons);
+        Ok(report)
     }
 
     /// Copies the official backbone weights (`baseline_model.*`) into `vars`, whose names are the
@@ -545,7 +587,7 @@ pub fn check_model(fixture: &Fixture, model: &EigenTrajectory, vars: &VarStore) 
 
 /// [`check_model`] for a backbone whose official weights are already in `vars`, wrapped in the
 /// fixture's own descriptor state.
-pub fn check_backbone(fixture: &Fixture, backbone: Box<dyn et_backbone::Backbone>, vars: &VarStore) -> Result<Report> {
+pub fn check_backbone(fixture: &Fixture, backbone: Box<dyn Backbone>, vars: &VarStore) -> Result<Report> {
     let model = EigenTrajectory { state: fixture.et_state()?, backbone, device: vars.device() };
     check_model(fixture, &model, vars)
 }

@@ -2,15 +2,11 @@
 
 use et_parity::{Fixture, Report, check_backbone};
 use et_sgcn::{EtSgcn, SceneGraph, SgcnConfig};
-use tch::Device;
 use tch::nn::VarStore;
 
 fn official_sgcn(fixture: &Fixture) -> (VarStore, EtSgcn) {
-    let mut vars = VarStore::new(Device::Cpu);
-    let backbone = EtSgcn::new(&vars.root(), 6, 20, &SgcnConfig::default());
     // Every official module is called, so all are built.
-    fixture.load_backbone_weights(&mut vars, &[]).expect("weights map 1:1");
-    (vars, backbone)
+    fixture.official_backbone(|path| EtSgcn::new(path, 6, 20, &SgcnConfig::default()), &[]).expect("weights map 1:1")
 }
 
 #[test]
