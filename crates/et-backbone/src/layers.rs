@@ -15,6 +15,34 @@ pub fn default_init(fan_in: i64) -> nn::Init {
     nn::Init::Uniform { lo: -bound, up: bound }
 }
 
+/// Checks that a layer's parameters look drawn from PyTorch's default initialisation of `Linear`
+/// and `ConvNd` ([`default_init`]: weights and bias in ±1/√fan_in, fan_in the product of the
+/// weight's dimensions after the first): nothing beyond the bound, a bias that is not all zero,
+/// and, with 100 weights or more, a draw that reaches 80 % of the bound (tch's default, with the
+/// ReLU gain, is √6 times wider; a narrower draw is another init). The error names `name`.
+///
+/// # Shapes
+/// `weight`: `(c_out, c_in, kernel…)`, `bias`: `(c_out)`.
+pub fn check_default_init(name: &str, weight: &Tensor, bias: Option<&Tensor>) -> Result<(), String> {
+    let fan_in: i64 = weight.size().iter().skip(1).product();
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    let max = |t: &Tensor| t.abs().max().double_value(&[]);
+    let weight_max = max(weight);
+    if weight_max > bound + 1e-6 {
+        return Err(format!("{name}: |weight| reaches {weight_max:.4}, beyond PyTorch's ±1/√fan_in = {bound:.4}"));
+    }
+    if weight.numel() >= 100 && weight_max <= 0.8 * bound {
+        return Err(format!("{name}: |weight| reaches only {weight_max:.4}, narrower than PyTorch's ±{bound:.4}"));
+    }
+    if let Some(bias) = bias {
+        let bias_max = max(bias);
+        if bias_max == 0.0 || bias_max > bound + 1e-6 {
+            return Err(format!("{name}: |bias| reaches {bias_max:.4}, expected within (0, {bound:.4}]"));
+        }
+    }
+    Ok(())
+}
+
 /// `torch.nn.Linear(c_in, c_out, bias)`.
 pub fn linear(path: nn::Path, c_in: i64, c_out: i64, bias: bool) -> nn::Linear {
     let init = default_init(c_in);
@@ -116,5 +144,30 @@ impl Mlp {
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Tensor {
         self.forward_traced(x, &mut None, "", "")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn the_init_check_passes_these_layers_and_refuses_tch_defaults() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let ours = linear(vs.root() / "ours", 64, 32, true);
+        check_default_init("ours", &ours.ws, ours.bs.as_ref()).expect("PyTorch's default");
+        let conv = conv2d(vs.root() / "conv", 5, 8, [3, 1], [1, 0], true);
+        check_default_init("conv", &conv.ws, conv.bs.as_ref()).expect("fan_in over every kernel dimension");
+
+        let tch_default = nn::linear(vs.root() / "tch", 64, 32, Default::default());
+        let error = check_default_init("tch", &tch_default.ws, None).expect_err("√6 times wider");
+        assert!(error.starts_with("tch: |weight| reaches") && error.contains("beyond"), "{error}");
+        let zero_bias = Tensor::zeros([32], (tch::Kind::Float, Device::Cpu));
+        let error = check_default_init("zero", &ours.ws, Some(&zero_bias)).expect_err("a zero bias");
+        assert!(error.contains("|bias|"), "{error}");
+        let narrow = &ours.ws * 0.5;
+        assert!(check_default_init("narrow", &narrow, None).expect_err("half the range").contains("narrower"));
     }
 }

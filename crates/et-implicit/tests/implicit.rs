@@ -1,5 +1,6 @@
 //! Zones, shapes, errors and initialisation of the ET bridge.
 
+use et_backbone::layers::check_default_init;
 use et_backbone::{Backbone, EtInput};
 use et_implicit::{EtImplicit, ImplicitConfig};
 use tch::nn::VarStore;
@@ -142,17 +143,8 @@ fn convolutions_use_pytorch_default_initialisation() {
         if !name.ends_with(".weight") {
             continue;
         }
-        let size = weight.size();
-        let fan_in: i64 = size[1..].iter().product();
-        let bound = 1.0 / (fan_in as f64).sqrt();
-        let max = weight.abs().max().double_value(&[]);
-        assert!(max <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
-        // With enough weights the draw reaches most of the range (a ReLU-gain init would exceed it).
-        if weight.numel() >= 100 {
-            assert!(max > 0.8 * bound, "{name} is narrower than PyTorch's");
-        }
-        let bias = vars[&name.replace(".weight", ".bias")].abs().max().double_value(&[]);
-        assert!(bias > 0.0 && bias <= bound + 1e-6, "{name} bias");
+        check_default_init(name, weight, Some(&vars[&name.replace(".weight", ".bias")]))
+            .unwrap_or_else(|e| panic!("{e}"));
         checked += 1;
     }
     assert_eq!(checked, 4 * 8, "8 convolutions per cell");

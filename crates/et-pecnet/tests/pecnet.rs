@@ -1,5 +1,6 @@
 //! Shapes, the scene mask, errors and initialisation of the ET-PECNet bridge.
 
+use et_backbone::layers::check_default_init;
 use et_backbone::{Backbone, EtInput};
 use et_pecnet::{EtPecnet, PecnetConfig};
 use tch::nn::VarStore;
@@ -97,15 +98,7 @@ fn linear_layers_use_pytorch_default_initialisation() {
     let mut checked = 0;
     for (name, weight) in &vars {
         let Some(layer) = name.strip_suffix(".weight") else { continue };
-        let bound = 1.0 / (weight.size()[1] as f64).sqrt();
-        let max = weight.abs().max().double_value(&[]);
-        assert!(max <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
-        // With enough weights the draw reaches most of the range (tch's own init would exceed it).
-        if weight.numel() >= 100 {
-            assert!(max > 0.8 * bound, "{name} is narrower than PyTorch's");
-        }
-        let bias = vars[&format!("{layer}.bias")].abs().max().double_value(&[]);
-        assert!(bias > 0.0 && bias <= bound + 1e-6, "{name} bias");
+        check_default_init(name, weight, Some(&vars[&format!("{layer}.bias")])).unwrap_or_else(|e| panic!("{e}"));
         checked += 1;
     }
     assert_eq!(checked, 29, "every Linear was checked");

@@ -3,6 +3,7 @@
 
 use std::time::Instant;
 
+use et_backbone::layers::check_default_init;
 use et_data::{Dataset, SequenceConfig, Split, default_data_root};
 use et_sgcn::{EuclideanGraph, EuclideanSgcn, SgcnConfig};
 use tch::nn::{self, OptimizerConfig, VarStore};
@@ -223,16 +224,7 @@ fn layers_use_pytorch_default_initialisation() {
             prelus += 1;
             continue;
         }
-        let bound = 1.0 / (weight.size()[1..].iter().product::<i64>() as f64).sqrt();
-        let max = weight.abs().max().double_value(&[]);
-        assert!(max <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
-        if weight.numel() >= 100 {
-            assert!(max > 0.8 * bound, "{name} is narrower than PyTorch's");
-        }
-        if let Some(bias) = vars.get(&name.replace(".weight", ".bias")) {
-            let max = bias.abs().max().double_value(&[]);
-            assert!(max > 0.0 && max <= bound + 1e-6, "{name} bias");
-        }
+        check_default_init(name, weight, vars.get(&name.replace(".weight", ".bias"))).unwrap_or_else(|e| panic!("{e}"));
         layers += 1;
     }
     // 6 attention + 4 GCN + 1 output linears; 28 asymmetric + 1 fusion + 1 branch fusion + 5 TCN

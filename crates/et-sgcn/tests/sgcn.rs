@@ -1,5 +1,6 @@
 //! Shapes, scenes, errors, configuration and initialisation of the ET-SGCN bridge.
 
+use et_backbone::layers::check_default_init;
 use et_backbone::{Backbone, EtInput};
 use et_sgcn::{EtSgcn, SceneGraph, SgcnConfig};
 use tch::nn::VarStore;
@@ -143,18 +144,7 @@ fn layers_use_pytorch_default_initialisation() {
             prelus += 1;
             continue;
         }
-        let size = weight.size();
-        let bound = 1.0 / (size[1..].iter().product::<i64>() as f64).sqrt();
-        let max = weight.abs().max().double_value(&[]);
-        assert!(max <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
-        // With enough weights the draw reaches most of the range (a ReLU-gain init would exceed it).
-        if weight.numel() >= 100 {
-            assert!(max > 0.8 * bound, "{name} is narrower than PyTorch's");
-        }
-        if let Some(bias) = vars.get(&name.replace(".weight", ".bias")) {
-            let max = bias.abs().max().double_value(&[]);
-            assert!(max > 0.0 && max <= bound + 1e-6, "{name} bias");
-        }
+        check_default_init(name, weight, vars.get(&name.replace(".weight", ".bias"))).unwrap_or_else(|e| panic!("{e}"));
         layers += 1;
     }
     // 6 attention + 4 GCN + 1 output linears; 28 asymmetric + 2 fusion + 5 TCN convolutions.

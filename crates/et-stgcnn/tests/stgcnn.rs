@@ -1,5 +1,6 @@
 //! The normalised Laplacian on hand-computed graphs, and shapes throughout.
 
+use et_backbone::layers::check_default_init;
 use et_backbone::{Backbone, EtInput};
 use et_stgcnn::{EtStgcnn, EuclideanStgcnn, normalized_laplacian};
 use tch::nn::VarStore;
@@ -75,18 +76,8 @@ fn convolutions_use_pytorch_default_initialisation() {
         if !name.ends_with(".weight") || weight.dim() != 4 {
             continue;
         }
-        let size = weight.size();
-        let bound = 1.0 / ((size[1] * size[2] * size[3]) as f64).sqrt();
-        assert!(weight.abs().max().double_value(&[]) <= bound + 1e-6, "{name} exceeds ±1/√fan_in");
-        // With enough weights the draw reaches most of the range (a ReLU-gain init would exceed it).
-        if weight.numel() >= 100 {
-            assert!(weight.abs().max().double_value(&[]) > 0.8 * bound, "{name} is narrower than PyTorch's");
-        }
-        let bias = &vars[&name.replace(".weight", ".bias")];
-        assert!(
-            bias.abs().max().double_value(&[]) > 0.0 && bias.abs().max().double_value(&[]) <= bound + 1e-6,
-            "{name} bias"
-        );
+        check_default_init(name, weight, Some(&vars[&name.replace(".weight", ".bias")]))
+            .unwrap_or_else(|e| panic!("{e}"));
         checked += 1;
     }
     assert_eq!(checked, 8, "every convolution was checked");
