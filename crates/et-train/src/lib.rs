@@ -51,6 +51,7 @@ pub use euclidean::{
     euclidean_accumulate, gaussian_group_loss, pecnet_data_scale, recipe as euclidean_recipe,
     recipe_of as euclidean_recipe_of, sample_paths,
 };
+pub use lock::lock_holder;
 pub use optim::{Adam, AdamW, Optimizer, Sgd};
 pub use record::{EpochRecord, Invocation, RECORD_VERSION, RunRecord};
 pub use state_cache::{CacheOutcome, StateCache};

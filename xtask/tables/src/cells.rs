@@ -13,6 +13,7 @@ use et_train::{
 };
 use serde_json::{Value, json};
 
+use crate::progress::{self, CellProgress};
 use crate::provenance::{invocation, provenance};
 use et_fs::write_file_atomic;
 
@@ -49,6 +50,10 @@ pub struct RunArgs {
     /// scheduler to run anywhere; cells merge by their folders), then stop.
     #[arg(long)]
     list_cells: bool,
+    /// Print where each cell asked for stands (epochs, selected epoch, pace, hours left at that
+    /// pace, whether a process trains it now), then stop; trains and writes nothing.
+    #[arg(long, conflicts_with_all = ["list_cells", "report_only"])]
+    progress: bool,
     /// Where cells and the table go.
     #[arg(long, default_value = "results")]
     pub out_dir: PathBuf,
@@ -61,8 +66,9 @@ impl RunArgs {
     }
 
     /// Checks every cell's recipe before anything runs, then either prints the missing cells'
-    /// commands (`--list-cells`: returns `None`, nothing to report) or trains the missing cells
-    /// (unless `--report-only`) and returns whether the report is to be written.
+    /// commands (`--list-cells`) or their progress (`--progress`; both return `None`, nothing to
+    /// report) or trains the missing cells (unless `--report-only`) and returns whether the
+    /// report is to be written.
     pub fn execute(&self, cells: &[Cell]) -> Result<Option<bool>> {
         let cells_dir = self.cells_dir();
         for cell in cells {
@@ -70,6 +76,16 @@ impl RunArgs {
         }
         if self.list_cells {
             list_missing(cells, &cells_dir, self.epochs, &self.device)?;
+            return Ok(None);
+        }
+        if self.progress {
+            let mut progress = Vec::new();
+            for cell in cells {
+                // An early-stopped cell whose full-recipe twin finished is served by the twin.
+                let serving = cell.full_recipe_twin(&cells_dir, self.epochs)?.unwrap_or_else(|| cell.clone());
+                progress.push(CellProgress::read(&serving, &cells_dir, self.epochs)?);
+            }
+            print!("{}", progress::report(&progress));
             return Ok(None);
         }
         if !self.report_only {

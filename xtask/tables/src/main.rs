@@ -21,6 +21,8 @@ mod configs;
 mod paper;
 #[cfg(feature = "torch")]
 mod patience;
+#[cfg(feature = "torch")]
+mod progress;
 mod provenance;
 #[cfg(feature = "torch")]
 mod study;
