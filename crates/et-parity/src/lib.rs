@@ -9,11 +9,13 @@
 //! The root is `$ET_PARITY_FIXTURES` when set (so that further batches made the same way can be
 //! checked without a code change), else the workspace's `tests/fixtures/parity`.
 //!
-//! A backbone's parity test builds its module in a [`VarStore`], loads the official weights with
-//! [`Fixture::load_backbone_weights`], then runs [`check_model`], which compares the wrapper input,
-//! the backbone output `(k, N, S)`, the refined coefficients, the reconstruction, the three loss
-//! terms and every gradient, and returns a [`Report`]; the backbone's own intermediates
-//! (`hook.bb.*`) are compared with [`Fixture::compare_trace`], which also reports every hook the
+//! A backbone's parity test builds its module with the official weights
+//! ([`Fixture::official_backbone`]) and runs [`check_backbone`] ([`check_model`] for a whole
+//! model), which compares the wrapper input, the backbone output `(k, N, S)`, the refined
+//! coefficients, the reconstruction, the three loss terms and every gradient, and returns a
+//! [`Report`]. The backbone's own intermediates (`hook.bb.*`), traced on the official input
+//! ([`Fixture::backbone_input`]), are compared with [`Fixture::compare_trace`] (or
+//! [`Fixture::compare_forward`], output and trace together), which also reports every hook the
 //! port does not trace and every traced name the fixture lacks.
 
 use std::collections::BTreeMap;
