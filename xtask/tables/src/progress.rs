@@ -18,8 +18,6 @@ const PACE_EPOCHS: usize = 10;
 pub struct StageProgress {
     /// The run's recipe (its epochs and patience).
     pub config: TrainConfig,
-    /// Epochs the recipe asks for.
-    pub planned: usize,
     /// Epochs trained.
     pub done: usize,
     /// The selected epoch so far (0-based, as the record keeps it) and its validation metric.
@@ -34,20 +32,12 @@ pub struct StageProgress {
 impl StageProgress {
     /// Reads `<run_dir>/latest/state.json` (a run not started is all zero).
     pub fn read(run_dir: &Path, config: &TrainConfig) -> Result<Self> {
-        let planned = config.num_epochs;
         let path = run_dir.join("latest/state.json");
         let trained_by = lock_holder(run_dir);
         let text = match std::fs::read_to_string(&path) {
             Ok(text) => text,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Ok(Self {
-                    config: config.clone(),
-                    planned,
-                    done: 0,
-                    best: None,
-                    seconds_per_epoch: None,
-                    trained_by,
-                });
+                return Ok(Self { config: config.clone(), done: 0, best: None, seconds_per_epoch: None, trained_by });
             }
             Err(e) => return Err(e).with_context(|| path.display().to_string()),
         };
@@ -57,12 +47,16 @@ impl StageProgress {
         let seconds = recent.iter().map(|e| e.train_seconds + e.val_seconds.unwrap_or(0.0)).sum::<f64>();
         Ok(Self {
             config: config.clone(),
-            planned,
             done: record.epochs_done,
             best: record.best_epoch.zip(record.best_val),
             seconds_per_epoch: (!recent.is_empty()).then(|| seconds / recent.len() as f64),
             trained_by,
         })
+    }
+
+    /// Epochs the recipe asks for.
+    pub fn planned(&self) -> usize {
+        self.config.num_epochs
     }
 
     /// Epochs still to train: at least (under the recipe's patience, if the selected epoch does
@@ -72,9 +66,9 @@ impl StageProgress {
         if self.config.stops_early(self.done, best) {
             return (0, 0);
         }
-        let most = self.planned.saturating_sub(self.done);
+        let most = self.planned().saturating_sub(self.done);
         // The first epoch count at which the rule stops the run, if the best stays where it is.
-        let stop = (self.done..self.planned).find(|&n| self.config.stops_early(n, best)).unwrap_or(self.planned);
+        let stop = (self.done..self.planned()).find(|&n| self.config.stops_early(n, best)).unwrap_or(self.planned());
         (stop.saturating_sub(self.done), most)
     }
 }
@@ -142,7 +136,7 @@ pub fn report(cells: &[CellProgress]) -> String {
             None => "stopped, resumable".into(),
         };
         let join = |f: &dyn Fn(&StageProgress) -> String| cell.stages.iter().map(f).collect::<Vec<_>>().join(" + ");
-        let epochs = join(&|s| format!("{} / {}", s.done, s.planned));
+        let epochs = join(&|s| format!("{} / {}", s.done, s.planned()));
         let best = join(&|s| s.best.map_or("—".into(), |(epoch, val)| format!("{} ({val:.4})", epoch + 1)));
         let pace = join(&|s| s.seconds_per_epoch.map_or("—".into(), |p| format!("{p:.1}")));
         let left = match cell.seconds_left() {
@@ -209,7 +203,7 @@ mod tests {
         let cell = Cell::parse("stgcnn-et-eth-s0-p20").expect("cell");
         let run = cells_dir.join(cell.name()).join("run");
         let unstarted = CellProgress::read(&cell, cells_dir, None).expect("reads");
-        assert_eq!((unstarted.stages[0].done, unstarted.stages[0].planned), (0, 256));
+        assert_eq!((unstarted.stages[0].done, unstarted.stages[0].planned()), (0, 256));
         assert_eq!(unstarted.seconds_left(), None, "no pace before the first epoch");
 
         write(&run, &record(50, 39, 30.0));

@@ -285,11 +285,16 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, args: &Args) -> Result<
     finish_report(md, &finished, &missing, &out_dir.join("table2"), write)
 }
 
+/// "1 cell finished." or "`n` cells finished.", the count line of every table report.
+pub fn cells_finished(n: usize) -> String {
+    format!("{n} cell{} finished.", if n == 1 { "" } else { "s" })
+}
+
 /// Ends a table report: the count of finished cells, the missing ones by name and the cells'
 /// own table; prints it, and with `write` writes `<path>.md` and `<path>.json` (the cells and
 /// the provenance).
 pub fn finish_report(mut md: String, finished: &[Value], missing: &[String], path: &Path, write: bool) -> Result<()> {
-    md += &format!("\n{} cells finished.\n", finished.len());
+    md += &format!("\n{}\n", cells_finished(finished.len()));
     if !missing.is_empty() {
         md += &format!("\nMissing (no seed finished yet): {}.\n", missing.join(", "));
     }
@@ -345,6 +350,13 @@ fn table2_line(data: &Finished<'_>, backbone: &str, ds: &str, space: &str, paper
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_count_line_agrees_in_number() {
+        assert_eq!(cells_finished(1), "1 cell finished.");
+        assert_eq!(cells_finished(0), "0 cells finished.");
+        assert_eq!(cells_finished(23), "23 cells finished.");
+    }
 
     #[test]
     fn euclidean_cells_take_their_own_patience_where_one_is_given() {

@@ -18,7 +18,7 @@ use serde_json::{Value, json};
 use crate::cells::{Cell, Variant, check_backbones, check_datasets, mean_std, space_name};
 use crate::paper::{self, AblationRow, SCENES, tolerance};
 use crate::provenance::{command_line, provenance};
-use crate::table2::cells_table;
+use crate::table2::{cells_finished, cells_table};
 use et_fs::write_file_atomic;
 
 /// A patience for the Euclidean cells: `none` (the full recipe) or a positive integer.
@@ -351,7 +351,7 @@ pub fn report_tail(args: &AblationArgs, records: &[Value], missing: &[String]) -
             "\n**Quick check: only the first {limit} test scenes of each split** (not the paper's protocol).\n"
         );
     }
-    md += &format!("\n{} cells finished.\n", records.len());
+    md += &format!("\n{}\n", cells_finished(records.len()));
     if !missing.is_empty() {
         md += &format!("\nMissing (not finished): {}.\n", missing.join(", "));
     }
