@@ -65,6 +65,16 @@ impl RunArgs {
         self.out_dir.join("cells")
     }
 
+    /// Whether a report of this invocation is written (not `--report-only` without `--write`).
+    pub fn writes(&self) -> bool {
+        !self.report_only || self.write
+    }
+
+    /// The device the cells train and test on.
+    pub fn device(&self) -> &str {
+        &self.device
+    }
+
     /// Checks every cell's recipe before anything runs, then either prints the missing cells'
     /// commands (`--list-cells`) or their progress (`--progress`; both return `None`, nothing to
     /// report) or trains the missing cells (unless `--report-only`) and returns whether the
@@ -94,7 +104,7 @@ impl RunArgs {
                 eprintln!("cells that failed: {failures:?}");
             }
         }
-        Ok(Some(!self.report_only || self.write))
+        Ok(Some(self.writes()))
     }
 }
 

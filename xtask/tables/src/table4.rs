@@ -12,29 +12,67 @@
 //!   reconstructed in its frame with zero correction (reference §2.6: "without any refinement"),
 //!   fitted on train + val like every cell's, clustered in coordinate space (then projected) or in
 //!   ET space, scored best-of-20 on the test split.
+//!
+//! Like Table 2's, the command trains every cell the rows read that has not finished (resumably;
+//! `--jobs`, `--list-cells`, `--progress`, `--report-only [--write]` as there).
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use et_anchors::KMeansAlgorithm;
 use et_train::Space;
 use serde_json::{Value, json};
 
 use crate::anchor_frames::{AnchorVariant, anchor_scores};
-use crate::cells::{Cell, Variant, parse_kmeans};
+use crate::cells::{Cell, RunArgs, Variant, parse_kmeans};
 use crate::paper::{SCENES, TABLE4, tolerance};
 use crate::provenance::provenance;
-use crate::table5::{AblationArgs, finish, report_tail};
+use crate::table5::{AblationArgs, Patience, finish, parse_patience, report_tail};
 
-/// Options of `cargo xtask reproduce table4`.
+/// Options of `cargo xtask reproduce table4`: SGCN's ablation (its Gaussian-head variant is built
+/// for the Euclidean SGCN only), its cells trained like Table 2's.
 #[derive(clap::Args)]
 pub struct Args {
-    #[command(flatten)]
-    ablation: AblationArgs,
+    /// Scenes, comma-separated (AVG needs all five).
+    #[arg(long, value_delimiter = ',', default_value = "eth,hotel,univ,zara1,zara2")]
+    datasets: Vec<String>,
+    /// The Euclidean cells' patience where it differs from `--patience` (`none` or P): the
+    /// Baseline and Gaussian-head cells by the original's full recipe, the ET cells early-stopped.
+    #[arg(long, value_parser = parse_patience)]
+    euclidean_patience: Option<Patience>,
+    /// Compute the anchor rows on the first N scenes of each test split only (quick checks: not
+    /// the paper's protocol, and said so in the table; not written into the default results/).
+    #[arg(long)]
+    scene_limit: Option<usize>,
     /// The anchors' k-means implementation for the anchor rows (`linfa`: the one the committed
     /// cells' anchors were fitted with, so that the ET anchor row holds their very anchors).
     #[arg(long, default_value = "linfa", value_parser = parse_kmeans)]
     kmeans: KMeansAlgorithm,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+impl Args {
+    /// The options the report shares with Tables 5 and 6, for the one seed it reports; checked.
+    fn ablation(&self) -> Result<AblationArgs> {
+        let [seed] = self.run.seeds[..] else {
+            bail!("--seeds {:?}: Table 4 reports one seed; give one", self.run.seeds);
+        };
+        let ablation = AblationArgs {
+            backbone: "sgcn".into(),
+            datasets: self.datasets.clone(),
+            seed,
+            patience: self.run.patience,
+            euclidean_patience: self.euclidean_patience,
+            device: self.run.device().into(),
+            snapshot: "best".into(),
+            scene_limit: self.scene_limit,
+            report_only: !self.run.writes(),
+            out_dir: self.run.out_dir.clone(),
+        };
+        ablation.check()?;
+        Ok(ablation)
+    }
 }
 
 /// Best-of-S ADE and FDE of the anchors alone on a scene's test split, for both anchor spaces:
@@ -50,11 +88,26 @@ pub fn anchor_rows(
     Ok(([scores[0], scores[1]], pedestrians))
 }
 
-/// Computes the anchor rows, reads the cells, then prints and (unless `--report-only`) writes
-/// the table.
+/// Trains the missing cells (unless `--report-only`; or lists them, or their progress), computes
+/// the anchor rows, then prints and (unless `--report-only` without `--write`) writes the table.
 pub fn run(args: &Args) -> Result<()> {
-    let (md, value) = build(args)?;
-    finish(&md, value, &args.ablation.path("table4"), !args.ablation.report_only)
+    let ablation = args.ablation()?;
+    let Some(write) = args.run.execute(&cells(&ablation))? else { return Ok(()) };
+    let (md, value) = build(&ablation, args.kmeans)?;
+    finish(&md, value, &ablation.path("table4"), write)
+}
+
+/// The cells the rows read, scene by scene in the rows' order.
+fn cells(ablation: &AblationArgs) -> Vec<Cell> {
+    let mut cells = Vec::new();
+    for dataset in &ablation.datasets {
+        for row in ROWS {
+            if let Source::Cell(space, variant) = row.source {
+                cells.push(Cell { variant, ..ablation.cell(space, dataset) });
+            }
+        }
+    }
+    cells
 }
 
 /// Where one of our rows comes from.
@@ -110,22 +163,16 @@ fn cell_text(values: Option<[f64; 2]>) -> String {
     values.map_or("—".into(), |[a, f]| format!("{a:.3}/{f:.3}"))
 }
 
-/// The report's markdown and JSON.
-pub fn build(args: &Args) -> Result<(String, Value)> {
-    let ablation = &args.ablation;
+/// The report's markdown and JSON from the finished cells and the anchor rows.
+pub fn build(ablation: &AblationArgs, kmeans: KMeansAlgorithm) -> Result<(String, Value)> {
     ablation.check()?;
     let started = Instant::now();
-    let (mut finished, mut missing) = ablation.cells()?;
+    let (mut finished, mut missing) = (Vec::new(), Vec::new());
     let cells_dir = ablation.out_dir.join("cells");
-    for dataset in &ablation.datasets {
-        for (space, variant) in
-            [(Space::Euclidean, Variant::EtInput), (Space::Et, Variant::Coordinates), (Space::Et, Variant::NoAnchors)]
-        {
-            let cell = Cell { variant, ..ablation.cell(space, dataset) };
-            match cell.finished(&cells_dir)? {
-                Some(record) => finished.push((cell, record)),
-                None => missing.push(cell.name()),
-            }
+    for cell in cells(ablation) {
+        match cell.finished(&cells_dir)? {
+            Some(record) => finished.push((cell, record)),
+            None => missing.push(cell.name()),
         }
     }
     let metric = |space: Space, variant: Variant, dataset: &str| -> Option<[f64; 2]> {
@@ -136,7 +183,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     let mut values: Vec<Vec<Option<[f64; 2]>>> = vec![Vec::new(); ROWS.len()];
     let mut anchors_json = serde_json::Map::new();
     for dataset in &ablation.datasets {
-        let (anchor, pedestrians) = anchor_rows(dataset, ablation.seed, args.kmeans, ablation.scene_limit)?;
+        let (anchor, pedestrians) = anchor_rows(dataset, ablation.seed, kmeans, ablation.scene_limit)?;
         eprintln!(
             "{dataset}: Euclidean anchor {:?}, ET anchor {:?} on {pedestrians} pedestrians",
             anchor[0], anchor[1]
@@ -161,7 +208,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
          Variants: docs/ablations.md. Anchor rows: the 20 anchors alone (zero correction), fitted on \
          train + val with {} k-means, on every test pedestrian; the other rows are the trained cells' \
          test metrics.\n\n",
-        args.kmeans.name()
+        kmeans.name()
     );
     let header = |first: &str| {
         let scenes: String = columns.iter().chain(["avg"].iter()).map(|c| format!(" {} |", c.to_uppercase())).collect();
@@ -211,7 +258,7 @@ pub fn build(args: &Args) -> Result<(String, Value)> {
     md += &report_tail(ablation, &records, &missing);
     let value = json!({
         "anchors": anchors_json,
-        "kmeans": args.kmeans,
+        "kmeans": kmeans,
         "scene_limit": ablation.scene_limit,
         "cells": records,
         "missing": missing,
@@ -237,7 +284,7 @@ mod tests {
         let root = tiny_cells();
         let mut ablation = ablation_args(root, 4);
         ablation.datasets = vec!["zara1".into()];
-        let (md, value) = build(&Args { ablation, kmeans: KMeansAlgorithm::Sklearn }).expect("report");
+        let (md, value) = build(&ablation, KMeansAlgorithm::Sklearn).expect("report");
         let record = |space: &str| -> Value {
             let path = root.join(format!("cells/stgcnn-{space}-zara1-s3/cell.json"));
             serde_json::from_str(&std::fs::read_to_string(path).expect("cell.json")).expect("json")
@@ -265,10 +312,60 @@ mod tests {
         assert_eq!(
             value["missing"],
             serde_json::json!([
-                "stgcnn-euclidean-etinput-zara1-s3",
                 "stgcnn-et-coords-zara1-s3",
+                "stgcnn-euclidean-etinput-zara1-s3",
                 "stgcnn-et-noanchors-zara1-s3"
             ])
         );
+    }
+
+    /// `reproduce table4` with these options.
+    fn parse(options: &[&str]) -> Result<Args, clap::Error> {
+        #[derive(clap::Parser)]
+        struct Command {
+            #[command(flatten)]
+            args: Args,
+        }
+        let line = ["table4"].iter().chain(options);
+        <Command as clap::Parser>::try_parse_from(line).map(|c| c.args)
+    }
+
+    #[test]
+    fn the_command_trains_each_rows_sgcn_cell_by_its_recipe() {
+        let out = tempfile::tempdir().expect("tempdir");
+        let out_dir = out.path().to_str().expect("a UTF-8 path");
+        let options =
+            ["--patience", "20", "--euclidean-patience", "none", "--datasets", "zara1,eth", "--out-dir", out_dir];
+        let args = parse(&options).expect("options");
+        let cells = cells(&args.ablation().expect("checked"));
+        let names: Vec<String> = cells.iter().map(Cell::name).collect();
+        let scene = |s: &str| {
+            [
+                format!("sgcn-euclidean-{s}-s0"),
+                format!("sgcn-et-coords-{s}-s0-p20"),
+                format!("sgcn-euclidean-etinput-{s}-s0"),
+                format!("sgcn-et-noanchors-{s}-s0-p20"),
+                format!("sgcn-et-{s}-s0-p20"),
+            ]
+        };
+        assert_eq!(names, [scene("zara1"), scene("eth")].concat());
+        // None has finished: each is listed to train, by a recipe that passes the config's checks.
+        let commands = crate::cells::missing_commands(&cells, &out.path().join("cells"), None, "cpu").expect("recipes");
+        assert_eq!(commands.len(), cells.len());
+        for (command, name) in commands.iter().zip(&names) {
+            assert!(command.starts_with(&format!("cargo xtask cell {name} --device cpu")), "{command}");
+        }
+    }
+
+    #[test]
+    fn options_the_report_cannot_honour_are_errors() {
+        let error = |options: &[&str]| parse(options).expect("parses").ablation().expect_err("an error").to_string();
+        assert!(error(&["--seeds", "0,1"]).contains("one seed"));
+        // A quick check never overwrites the committed table.
+        assert!(error(&["--scene-limit", "4"]).contains("--scene-limit"));
+        assert!(error(&["--scene-limit", "4", "--report-only", "--write"]).contains("--scene-limit"));
+        assert!(parse(&["--scene-limit", "4", "--report-only"]).expect("parses").ablation().is_ok());
+        assert!(error(&["--datasets", "zara3"]).contains("zara3"));
+        assert!(parse(&["--backbone", "stgcnn"]).is_err(), "Table 4 is SGCN's");
     }
 }
