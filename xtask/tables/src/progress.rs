@@ -154,7 +154,8 @@ pub fn report(cells: &[CellProgress]) -> String {
     }
     let _ = write!(out, "\nLeft in all: {} h of one core", hours(least, most));
     if unknown > 0 {
-        let _ = write!(out, ", and {unknown} cells with no measured pace yet");
+        let cells = if unknown == 1 { "cell" } else { "cells" };
+        let _ = write!(out, ", and {unknown} {cells} with no measured pace yet");
     }
     let _ = writeln!(out, ".");
     out
@@ -236,6 +237,6 @@ mod tests {
         assert_eq!(progress.seconds_left(), None, "DLow has no pace yet");
         let report = report(&[progress]);
         assert!(report.contains("| 5 / 25 + 0 / 10 |"), "{report}");
-        assert!(report.contains("and 1 cells with no measured pace yet"), "{report}");
+        assert!(report.contains("and 1 cell with no measured pace yet."), "{report}");
     }
 }
