@@ -108,6 +108,11 @@ impl RunArgs {
     }
 }
 
+/// "1 cell" or "`n` cells", for every line that counts cells.
+pub fn cell_count(n: usize) -> String {
+    format!("{n} cell{}", if n == 1 { "" } else { "s" })
+}
+
 /// One cell.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cell {

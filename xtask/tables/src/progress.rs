@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use et_train::{RunRecord, TrainConfig, lock_holder};
 
-use crate::cells::Cell;
+use crate::cells::{Cell, cell_count};
 
 /// Epochs whose measured time sets a run's pace (the latest ones: the machine's load drifts).
 const PACE_EPOCHS: usize = 10;
@@ -154,8 +154,7 @@ pub fn report(cells: &[CellProgress]) -> String {
     }
     let _ = write!(out, "\nLeft in all: {} h of one core", hours(least, most));
     if unknown > 0 {
-        let cells = if unknown == 1 { "cell" } else { "cells" };
-        let _ = write!(out, ", and {unknown} {cells} with no measured pace yet");
+        let _ = write!(out, ", and {} with no measured pace yet", cell_count(unknown));
     }
     let _ = writeln!(out, ".");
     out

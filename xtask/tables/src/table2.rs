@@ -10,7 +10,9 @@ use anyhow::{Result, bail};
 use et_train::{Space, TrainConfig};
 use serde_json::{Value, json};
 
-use crate::cells::{Cell, RunArgs, Variant, check_backbones, check_datasets, mean_std, parse_spaces, space_name};
+use crate::cells::{
+    Cell, RunArgs, Variant, cell_count, check_backbones, check_datasets, mean_std, parse_spaces, space_name,
+};
 use crate::paper::{self, PIXEL_DATASETS, SCENES, tolerance};
 use crate::provenance::{elapsed_s, provenance};
 use crate::table5::{Patience, parse_patience};
@@ -287,7 +289,7 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, args: &Args) -> Result<
 
 /// "1 cell finished." or "`n` cells finished.", the count line of every table report.
 pub fn cells_finished(n: usize) -> String {
-    format!("{n} cell{} finished.", if n == 1 { "" } else { "s" })
+    format!("{} finished.", cell_count(n))
 }
 
 /// Ends a table report: the count of finished cells, the missing ones by name and the cells'
