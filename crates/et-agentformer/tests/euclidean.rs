@@ -2,10 +2,11 @@
 //! data, KV caching against re-encoding, reproducibility and short training loops.
 
 use et_agentformer::euclidean::{
-    Decoding, Dlow, EuclideanConfig, Sample, SceneInput, SceneOrigin, Vae, load_samples, prepare,
+    Decoding, Dlow, DlowConfig, EuclideanConfig, Sample, SceneInput, SceneOrigin, Vae, load_samples, prepare,
 };
 use et_data::ndarray::Array3;
 use et_data::{Dataset, Split, default_data_root};
+use std::path::Path;
 use std::sync::{Mutex, MutexGuard, OnceLock, PoisonError};
 
 use rand::SeedableRng;
@@ -142,7 +143,21 @@ fn configs_per_scene_round_trip_and_unknown_names_are_errors() {
     let univ = EuclideanConfig::for_dataset("univ").expect("univ");
     assert_eq!((univ.dlow.diverse_weight, univ.dlow.d_scale, univ.origin), (10.0, 10.0, SceneOrigin::AllPast));
     assert_eq!(EuclideanConfig::for_dataset("zara2").expect("zara2").vae.seed, 10);
-    for bad in ["sdd", "ETH", ""] {
+    // SDD and GCS have no official config: hotel's values, the last VAE epoch, no extra scale.
+    let hotel = EuclideanConfig::for_dataset("hotel").expect("hotel");
+    for pixels in ["sdd", "gcs"] {
+        let config = EuclideanConfig::for_dataset(pixels).expect(pixels);
+        assert_eq!(
+            EuclideanConfig {
+                dataset: "hotel".into(),
+                dlow: DlowConfig { pred_epoch: 50, ..config.dlow.clone() },
+                ..config.clone()
+            },
+            hotel
+        );
+        assert_eq!((config.traj_scale, config.dlow.pred_epoch), (1.0, 100));
+    }
+    for bad in ["nope", "ETH", ""] {
         assert!(EuclideanConfig::for_dataset(bad).is_err(), "{bad:?} accepted");
     }
     let step = eth.vae.schedule;
@@ -171,7 +186,11 @@ fn the_loader_counts_the_specifications_test_windows() {
     // ETH's first sample: frame 780 is frame 78, the current frame of the first full window is 85.
     let eth = load_samples(&root, Dataset::Eth, Split::Test).expect("eth");
     assert!(eth[0].frame >= 85 && eth[0].past[[0, 0, 0]].is_finite());
-    assert!(load_samples(&root, Dataset::Sdd, Split::Test).is_err());
+    // SDD's frame ids advance by 12 a step, not 10: read with ETH/UCY's divisor it would have none.
+    let sdd = load_samples(&root, Dataset::Sdd, Split::Test).expect("sdd");
+    assert!(sdd.len() > 100 && sdd.iter().all(|s| s.num_agents() >= 1), "{} SDD samples", sdd.len());
+    let missing = load_samples(Path::new("no/such/data"), Dataset::Hotel, Split::Test).expect_err("no folder");
+    assert!(missing.to_string().contains("no/such/data"), "{missing}");
 }
 
 #[test]

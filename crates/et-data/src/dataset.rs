@@ -84,6 +84,10 @@ pub const TIME_STEP_S: f64 = 0.4;
 pub const GCS_LAST_FRAME: f64 = 100_000.0;
 /// GCS: the interpolation step in video frames (10 frames = 0.4 s at 25 fps).
 pub const GCS_STEP: f64 = 10.0;
+/// ETH/UCY: frame ids advance by 10 per time step in the Social-GAN files.
+const ETH_UCY_FRAME_STEP: f64 = 10.0;
+/// SDD: TrajNet's frame ids advance by 12 per time step (30 fps video, 2.5 fps annotations).
+const SDD_FRAME_STEP: f64 = 12.0;
 /// GCS split boundaries in frames: train `[0, 60000)`, val `[60000, 80000)`, test `[80000, 100000]`.
 pub const GCS_SPLIT_FRAMES: [f64; 2] = [60_000.0, 80_000.0];
 
@@ -143,15 +147,33 @@ impl Dataset {
         }
     }
 
+    /// Frame ids between two consecutive time steps (0.4 s): 10 on ETH/UCY (the Social-GAN files)
+    /// and GCS (resampled every [`GCS_STEP`] video frames), 12 on SDD (TrajNet's 30 fps ids).
+    pub fn frame_step(self) -> f64 {
+        match self {
+            Dataset::Sdd => SDD_FRAME_STEP,
+            Dataset::Gcs => GCS_STEP,
+            _ => ETH_UCY_FRAME_STEP,
+        }
+    }
+
+    /// The recordings one split is made of, before cutting: ETH/UCY's files, SDD's with train and
+    /// val divided and test in pixels, GCS's interpolated annotations of the split's frames.
+    ///
+    /// `data_root` is the project's `data/` folder (see [`default_data_root`]).
+    pub fn recordings(self, data_root: &Path, split: Split) -> Result<Vec<Recording>> {
+        match self {
+            Dataset::Sdd => sdd_recordings(data_root, split),
+            Dataset::Gcs => gcs_recordings(data_root, split),
+            _ => folder_recordings(&data_root.join(self.name()).join(split.name())),
+        }
+    }
+
     /// Loads one split and cuts it into scenes.
     ///
     /// `data_root` is the project's `data/` folder (see [`default_data_root`]).
     pub fn load(self, data_root: &Path, split: Split, config: &SequenceConfig) -> Result<SplitData> {
-        let recordings = match self {
-            Dataset::Sdd => sdd_recordings(data_root, split)?,
-            Dataset::Gcs => gcs_recordings(data_root, split)?,
-            _ => folder_recordings(&data_root.join(self.name()).join(split.name()))?,
-        };
+        let recordings = self.recordings(data_root, split)?;
         let mut scenes = Vec::new();
         for (source, recording) in recordings.iter().enumerate() {
             scenes.extend(cut_sequences(&recording.rows, &recording.path, source, config)?);
@@ -287,10 +309,14 @@ impl SplitData {
     }
 }
 
-/// One recording's rows, with the path used in error messages.
-struct Recording {
-    path: PathBuf,
-    rows: Vec<Row>,
+/// One recording of a split: its rows as the split has them (SDD test in pixels, GCS
+/// interpolated and cut to the split's frames), and the file they came from.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The source file, as error messages name it.
+    pub path: PathBuf,
+    /// Its rows, in file order.
+    pub rows: Vec<Row>,
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {

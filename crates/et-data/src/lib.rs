@@ -23,7 +23,7 @@ mod sequence;
 
 pub use batching::collated_batches;
 pub use dataset::{
-    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, SDD_TRAIN_FRACTION, Split, SplitData, TIME_STEP_S,
+    Dataset, GCS_LAST_FRAME, GCS_SPLIT_FRAMES, GCS_STEP, Recording, SDD_TRAIN_FRACTION, Split, SplitData, TIME_STEP_S,
     default_data_root, read_sdd_ratios, stack_splits,
 };
 pub use error::{Error, Result};

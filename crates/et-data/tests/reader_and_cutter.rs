@@ -178,3 +178,34 @@ fn stacking_no_scenes_gives_no_trajectories_instead_of_a_panic() {
     split.scenes.clear();
     assert_eq!(split.stacked().0.shape()[0], 0);
 }
+
+#[test]
+fn every_recording_advances_by_its_datasets_frame_step() {
+    // AgentFormer's loader finds an agent's next position by exact frame id, one step later.
+    let root = et_data::default_data_root();
+    for dataset in Dataset::ALL {
+        let step = dataset.frame_step();
+        for split in Split::ALL {
+            let recordings = dataset.recordings(&root, split).expect("the committed data load");
+            assert!(!recordings.is_empty(), "{dataset} {split}: no recording");
+            let mut last_frame: std::collections::HashMap<u64, f64> = std::collections::HashMap::new();
+            let mut steps = 0usize;
+            for recording in &recordings {
+                last_frame.clear();
+                for row in &recording.rows {
+                    assert_eq!(
+                        row.frame % step,
+                        0.0,
+                        "{dataset} {split} {}: frame {}",
+                        recording.path.display(),
+                        row.frame
+                    );
+                    if let Some(previous) = last_frame.insert(row.ped.to_bits(), row.frame) {
+                        steps += usize::from(row.frame - previous == step);
+                    }
+                }
+            }
+            assert!(steps > 0, "{dataset} {split}: no pedestrian is ever seen one step of {step} frames later");
+        }
+    }
+}

@@ -20,7 +20,8 @@
 //! from libtorch's global generator, seeded at every step from the learner's generator under the
 //! process-wide lock, so that concurrent runs draw what they would alone.
 //!
-//! **Validation** (both stages): the best-of-S ADE in metres over the validation samples' agents
+//! **Validation** (both stages): the best-of-S ADE in the model's units (metres; pixels ÷ 20 on
+//! SDD and GCS, docs/pixels.md) over the validation samples' agents
 //! (stage 1: S prior samples of the VAE, drawn from the validation stream; stage 2: the S DLow
 //! decodes), the metric by which `best/` is kept.
 //!
@@ -58,7 +59,7 @@ use crate::trainer::{data_root, read_record, seeded};
 /// The run record's name of the validation metric.
 pub(crate) const VAL_METRIC: &str = "min_ade";
 /// The validation metric in words.
-pub(crate) const VAL_LABEL: &str = "val min-ADE (m, AgentFormer samples)";
+pub(crate) const VAL_LABEL: &str = "val min-ADE (m, or px ÷ 20 on SDD and GCS; AgentFormer samples)";
 /// How a table names a run with any §7 reduction ([`agentformer_label`]).
 pub const REDUCED_LABEL: &str = "AgentFormer (reduced)";
 
@@ -392,12 +393,13 @@ impl EuclideanModel for EuclideanAgentformer {
         Some(OWN_TEST_PROTOCOL)
     }
 
-    /// AgentFormer's §4.1 samples of the split, in its loader's order; training keeps every
-    /// `train_frame_stride`-th sample of each recording.
+    /// AgentFormer's §4.1 samples of the split, in its loader's order, in the model's units (÷
+    /// `model_scale`, as the trainer's windows); training keeps every `train_frame_stride`-th
+    /// sample of each recording.
     fn own_scenes(
         &self,
         split: et_data::Split,
-        _config: &TrainConfig,
+        config: &TrainConfig,
         limit: Option<usize>,
         device: Device,
     ) -> Result<Option<Vec<EuclideanScene>>> {
@@ -419,9 +421,13 @@ impl EuclideanModel for EuclideanAgentformer {
         if kept.is_empty() {
             return Err(Error::Config(format!("{} {split:?}: no AgentFormer samples", self.dataset)));
         }
+        let scale = config.model_scale();
         let scenes = kept
             .iter()
-            .map(|s| EuclideanScene::of_positions(s.past.view(), Some(s.future.view()), self, device))
+            .map(|s| {
+                let (past, future) = (s.past.mapv(|v| v / scale), s.future.mapv(|v| v / scale));
+                EuclideanScene::of_positions(past.view(), Some(future.view()), self, device)
+            })
             .collect::<Result<_>>()?;
         Ok(Some(scenes))
     }

@@ -966,6 +966,7 @@ impl Trained {
         let Some(protocol) = model.own_test_protocol() else { return Ok(None) };
         let device = self._vars.device();
         let Some(items) = model.own_scenes(Split::Test, &self.config, limit, device)? else { return Ok(None) };
+        let scale = self.config.model_scale();
         seeded(seed as i64, || {
             let mut own = ProtocolMetrics { protocol, ..ProtocolMetrics::default() };
             for item in &items {
@@ -973,8 +974,9 @@ impl Trained {
                 let truth = item.fut().ok_or(Error::Model(et_model::Error::NoFutures))?;
                 let truth = to_array4(&truth.unsqueeze(0)).index_axis_move(ndarray::Axis(0), 0);
                 let metrics = PedMetrics::of_scene(to_array4(&futures).view(), truth.view(), COLLISION_DISTANCE)?;
-                own.ade.extend(metrics.ade);
-                own.fde.extend(metrics.fde);
+                // The items are in the model's units; the protocol reports the data's.
+                own.ade.extend(metrics.ade.iter().map(|v| v * scale));
+                own.fde.extend(metrics.fde.iter().map(|v| v * scale));
             }
             Ok(Some(own))
         })

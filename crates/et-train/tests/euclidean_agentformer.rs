@@ -99,7 +99,6 @@ fn the_recipes_are_the_specs_and_the_stride_keeps_every_nth_sample_of_each_recor
         (r#"{"baseline": "sgcn", "space": "euclidean", "agentformer": {}}"#, "agentformer section"),
         (r#"{"baseline": "agentformer", "space": "euclidean", "agentformer": {"train_frame_stride": 0}}"#, "stride"),
         (r#"{"baseline": "agentformer", "space": "euclidean", "pred_len": 8}"#, "pred_len"),
-        (r#"{"dataset": "sdd", "baseline": "agentformer", "space": "euclidean"}"#, "configs for"),
     ] {
         let error = TrainConfig::from_json(text, "bad.json").expect_err(text).to_string();
         assert!(error.contains("bad.json") && error.contains(needle), "{error}");
@@ -246,6 +245,64 @@ fn both_stages_train_deterministically_resume_exactly_record_their_reductions_an
     // The stage-1 checkpoint tests too (20 prior samples, seeded).
     let vae = load_trained(&dir("vae-a").join("best"), tch::Device::Cpu).expect("loads");
     assert_eq!(vae.test(Some(2)).expect("tests").mean(), vae.test(Some(2)).expect("tests").mean());
+}
+
+/// SDD and GCS, which AgentFormer has no config for, load as its own samples of the recordings
+/// our other models' windows come from (in pixels, one step every `frame_step` frame ids); a model
+/// trains on them in its units (pixels ÷ 20) and reports its own protocol in pixels.
+#[test]
+fn pixel_datasets_train_in_the_models_units_and_report_pixels() {
+    let data = workspace().join("data");
+    for dataset in [Dataset::Sdd, Dataset::Gcs] {
+        let samples = load_samples(&data, dataset, Split::Test).expect("test samples");
+        assert!(samples.len() > 100, "{dataset}: {} samples", samples.len());
+        let mut steps: Vec<f64> = samples
+            .iter()
+            .flat_map(|s| {
+                let past = &s.past;
+                (0..past.shape()[0])
+                    .map(move |n| (past[[n, 7, 0]] - past[[n, 6, 0]]).hypot(past[[n, 7, 1]] - past[[n, 6, 1]]))
+            })
+            .collect();
+        steps.sort_by(f64::total_cmp);
+        // A pedestrian's step per 0.4 s is several pixels (a median of 10–14 px on the raw files).
+        let median = steps[steps.len() / 2];
+        assert!((3.0..40.0).contains(&median), "{dataset}: median step {median} px");
+        let config = TrainConfig::from_json(
+            &format!(r#"{{"dataset": "{dataset}", "baseline": "agentformer", "space": "euclidean"}}"#),
+            "p",
+        )
+        .expect("a config of its own");
+        assert_eq!(config.model_scale(), 20.0);
+    }
+
+    // One epoch at 1e-4 on four samples leaves the output head near its N(0, 0.01) start, so every
+    // sample stays close to the last observed position; best-of-20 in pixels is then about that
+    // of staying put, not a twentieth of it (metrics left in the model's units) or twenty times.
+    let root = tempfile::tempdir().expect("tempdir");
+    let text = serde_json::json!({
+        "dataset": "sdd", "baseline": "agentformer", "space": "euclidean", "seed": 3,
+        "num_epochs": 1, "backbone": tiny(0.0), "agentformer": vae_run(),
+    });
+    let config = TrainConfig::from_json(&text.to_string(), "sdd.json").expect("a valid config");
+    train(&config, root.path(), &RunOptions { scene_limit: Some(4), ..RunOptions::default() }).expect("trains");
+    let trained = load_trained(&root.path().join("latest"), tch::Device::Cpu).expect("loads");
+    let own = trained.test_own_items(Some(3), 0).expect("tests").expect("own items");
+    let samples = load_samples(&data, Dataset::Sdd, Split::Test).expect("test samples");
+    let stay: Vec<f64> = samples
+        .iter()
+        .take(3)
+        .flat_map(|s| {
+            (0..s.past.shape()[0]).map(move |n| {
+                let (x, y) = (s.past[[n, 7, 0]], s.past[[n, 7, 1]]);
+                (0..12).map(|t| (s.future[[n, t, 0]] - x).hypot(s.future[[n, t, 1]] - y)).sum::<f64>() / 12.0
+            })
+        })
+        .collect();
+    assert_eq!(own.ade.len(), stay.len());
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let ratio = mean(&own.ade) / mean(&stay);
+    assert!((0.6..1.2).contains(&ratio), "own ADE {} px against staying put {} px", mean(&own.ade), mean(&stay));
 }
 
 /// On a handful of samples and without dropout, both stages lower their training loss.

@@ -117,7 +117,7 @@ pub struct DlowConfig {
     pub epochs: usize,
     /// StepLR(5, 0.5); zara1: the default linear schedule, constant for 10 epochs.
     pub schedule: LrSchedule,
-    /// The VAE epoch the config loads (eth 30, hotel 50, univ 70, zara1 100, zara2 70); kept for
+    /// The VAE epoch the config loads (eth 30, hotel 50, univ 70, zara1 100, zara2 70; SDD, GCS 100); kept for
     /// reference: the fixed port chooses it on val (§4.6).
     pub pred_epoch: usize,
 }
@@ -126,7 +126,7 @@ pub struct DlowConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EuclideanConfig {
-    /// The ETH/UCY scene: eth, hotel, univ, zara1 or zara2.
+    /// The dataset: one of [`DATASETS`].
     pub dataset: String,
     /// The transformer's sizes (d 256, ff 512, 8 heads, dropout 0.1, 2 + 2 layers, PE 200).
     pub transformer: AgentformerConfig,
@@ -143,14 +143,20 @@ pub struct EuclideanConfig {
     pub dlow: DlowConfig,
 }
 
-/// The five ETH/UCY scenes this model has configs for.
-pub const DATASETS: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
+/// The five ETH/UCY scenes, which have official configs, and SDD and GCS, which do not.
+pub const DATASETS: [&str; 7] = ["eth", "hotel", "univ", "zara1", "zara2", "sdd", "gcs"];
 
 impl EuclideanConfig {
     /// The official `<dataset>_agentformer_pre.yml` and `<dataset>_agentformer.yml` values.
     ///
+    /// AgentFormer has no SDD or GCS config; for them this takes the values the official
+    /// configs share outside eth (hotel's: no `out_mlp`, a cap of 100 agents, the origin from all
+    /// past positions, diversity weight and `d_scale` 5, seed 1) and `pred_epoch` 100, the VAE's
+    /// last epoch. `traj_scale` stays 1: on pixel data the trainer divides by the dataset's
+    /// `model_scale` (20) before the model sees them, as for every other model.
+    ///
     /// # Errors
-    /// [`Error::Config`] for a name other than eth, hotel, univ, zara1, zara2.
+    /// [`Error::Config`] for a name not in [`DATASETS`].
     pub fn for_dataset(name: &str) -> Result<Self> {
         if !DATASETS.contains(&name) {
             return Err(Error::Config(format!("no AgentFormer config for {name:?}; expected one of {DATASETS:?}")));
@@ -164,7 +170,7 @@ impl EuclideanConfig {
         let pred_epoch = match name {
             "eth" => 30,
             "hotel" => 50,
-            "zara1" => 100,
+            "zara1" | "sdd" | "gcs" => 100,
             _ => 70,
         };
         let dlow_schedule = if name == "zara1" {

@@ -13,17 +13,14 @@ use tch::{Device, Tensor};
 use super::config::{EuclideanConfig, SceneOrigin};
 use super::{Error, FUTURE_FRAMES, PAST_FRAMES, Result};
 
-/// AgentFormer's frame numbers are the files' frame ids divided by this (`convert_ethucy.py`).
-const FRAME_DIVISOR: f64 = 10.0;
-
 /// One AgentFormer sample: a recording at its current frame t, with the agents present at every
-/// frame t − 7 … t + 12. Positions are in the file's metres (÷ `traj_scale` happens in
-/// [`prepare`]), so metrics can read them as they are.
+/// frame t − 7 … t + 12. Positions are in the file's unit (metres; pixels on SDD and GCS), as
+/// metrics read them (÷ `traj_scale` happens in [`prepare`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {
     /// The recording's file stem, e.g. `biwi_eth`.
     pub sequence: String,
-    /// The current (last observed) frame t, in AgentFormer's numbering (frame id / 10).
+    /// The current (last observed) frame t, in AgentFormer's numbering (frame id / frame step).
     pub frame: i64,
     /// Agent ids, in the order of their rows at frame t.
     pub agents: Vec<f64>,
@@ -49,13 +46,14 @@ impl Sample {
 /// Every sample of one recording, in frame order: for each frame t (stride 1) whose window
 /// t − 7 … t + 12 lies inside the recording, the agents of frame t found at every frame of the
 /// window by exact frame number (no gap bridging; one agent suffices). Frames without such an
-/// agent give no sample. Rows whose frame id is not a multiple of 10 can never be found, as in
-/// the original's exact comparison (ETH/UCY has none). A second row of an agent in one frame is
-/// ignored.
-pub fn samples_from_rows(rows: &[Row], sequence: &str) -> Vec<Sample> {
+/// agent give no sample. AgentFormer's frame t is the frame id divided by `frame_step`
+/// ([`Dataset::frame_step`]: `convert_ethucy.py` divides ETH/UCY's by 10). Rows whose frame id is
+/// not a multiple of it can never be found, as in the original's exact comparison (the committed
+/// data have none). A second row of an agent in one frame is ignored.
+pub fn samples_from_rows(rows: &[Row], sequence: &str, frame_step: f64) -> Vec<Sample> {
     let mut frames: BTreeMap<i64, Vec<(f64, [f64; 2])>> = BTreeMap::new();
     for row in rows {
-        let frame = row.frame / FRAME_DIVISOR;
+        let frame = row.frame / frame_step;
         if frame.fract() == 0.0 {
             frames.entry(frame as i64).or_default().push((row.ped, [row.x, row.y]));
         }
@@ -109,34 +107,18 @@ pub fn samples_from_rows(rows: &[Row], sequence: &str) -> Vec<Sample> {
     samples
 }
 
-/// Every sample of a split of an ETH/UCY scene: the `*.txt` files of
-/// `data_root/<dataset>/<split>/` (the Social-GAN files `convert_ethucy.py` reads: test = the
-/// held-out recordings, train / val = the others' `*_train` / `*_val`), in sorted name order.
+/// Every sample of a split: each recording of [`Dataset::recordings`] (ETH/UCY: the
+/// Social-GAN files `convert_ethucy.py` reads, test = the held-out recordings, train / val = the
+/// others' `*_train` / `*_val`, in sorted name order; SDD and GCS: the recordings our other
+/// models' windows are cut from, in pixels) through [`samples_from_rows`].
 ///
 /// # Errors
-/// [`Error::Config`] for SDD or GCS (AgentFormer has no config for them), [`Error::Data`] when
-/// the folder or a file cannot be read.
+/// [`Error::Data`] when a file cannot be read or is malformed.
 pub fn load_samples(data_root: &Path, dataset: Dataset, split: Split) -> Result<Vec<Sample>> {
-    if !Dataset::ETH_UCY.contains(&dataset) {
-        return Err(Error::Config(format!("AgentFormer's loader reads ETH/UCY scenes only, not {dataset}")));
-    }
-    let folder = data_root.join(dataset.name()).join(split.name());
-    let io = |source| Error::Data(et_data::Error::Io { path: folder.clone(), source });
-    let mut paths = Vec::new();
-    for entry in std::fs::read_dir(&folder).map_err(io)? {
-        let path = entry.map_err(io)?.path();
-        if path.extension().is_some_and(|e| e == "txt") {
-            paths.push(path);
-        }
-    }
-    if paths.is_empty() {
-        return Err(Error::Data(et_data::Error::EmptySplit { path: folder, expected: "*.txt data file".into() }));
-    }
-    paths.sort();
     let mut samples = Vec::new();
-    for path in paths {
-        let sequence = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        samples.extend(samples_from_rows(&et_data::read_rows(&path)?, &sequence));
+    for recording in dataset.recordings(data_root, split)? {
+        let sequence = recording.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        samples.extend(samples_from_rows(&recording.rows, &sequence, dataset.frame_step()));
     }
     Ok(samples)
 }
