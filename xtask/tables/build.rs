@@ -28,7 +28,14 @@ fn main() {
                 .is_none_or(|s| !s.is_empty());
             if dirty { format!("{head}-dirty") } else { head }
         }
-        None => "unknown".to_string(),
+        None => {
+            // Said at build time: a result naming no commit is worth noticing before a long run.
+            println!(
+                "cargo::warning=git could not name the commit of {}; results will record `unknown`",
+                root.display()
+            );
+            "unknown".to_string()
+        }
     };
     println!("cargo::rustc-env=ET_BUILD_COMMIT={commit}");
 }
