@@ -770,6 +770,16 @@ mod tests {
         assert!(quick.iter().all(|s| s.config.num_epochs == 1 && s.config.lr_schd_step >= 1));
         let plain = Cell::parse("sgcn-euclidean-zara1-s0").expect("parses").stages(cell_dir, None).expect("stages");
         assert_eq!((plain.len(), plain[0].dir, plain[0].config.num_epochs), (1, "run", 300));
+        // SDD and GCS, without an official AgentFormer config, chain the same reduced stages on
+        // pixels ÷ 20.
+        let zara1_reductions = et_train::agentformer_reductions(vae);
+        for pixels in ["agentformer-euclidean-sdd-s0", "agentformer-euclidean-gcs-s0"] {
+            let stages = Cell::parse(pixels).expect("parses").stages(cell_dir, None).expect(pixels);
+            let [pixel_vae, pixel_dlow] = [&stages[0].config, &stages[1].config];
+            let epochs = (pixel_vae.num_epochs, pixel_dlow.num_epochs);
+            assert_eq!((epochs, pixel_vae.model_scale(), pixel_dlow.model_scale()), ((25, 10), 20.0, 20.0));
+            assert_eq!(et_train::agentformer_reductions(pixel_vae), zara1_reductions, "{pixels}");
+        }
     }
 
     #[test]
