@@ -30,6 +30,9 @@
 /// arrays are the same type as ours (`cargo add ndarray` may pick an incompatible major version).
 pub use ndarray;
 
+mod official;
+pub use official::OFFICIAL_STATE_NAMES;
+
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtSpace, NormParams, TruncatedBasis, with_y_mirror};
@@ -55,6 +58,9 @@ pub enum Error {
     /// A loss was asked of a batch prepared without its futures.
     #[error("this batch was prepared without futures, so it has no loss")]
     NoFutures,
+    /// An official model's descriptor state could not be read ([`EtState::read_official`]).
+    #[error("official descriptor state: {0}")]
+    OfficialState(String),
 }
 
 /// `Result` with this crate's [`Error`].

@@ -22,11 +22,9 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use et_anchors::{Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
-use et_descriptor::{EtDescriptor, EtSpace, NormMode, TruncatedBasis};
 use et_model::{EigenTrajectory, EtState};
-use ndarray::{Array2, Array3};
+use ndarray::Array3;
 use tch::nn::VarStore;
 use tch::{Kind, Tensor};
 
@@ -158,31 +156,8 @@ impl Fixture {
     /// The descriptor state of the official model: both groups' U matrices and anchors, loaded
     /// rather than refitted (their SVD signs depend on the thread count; README).
     pub fn et_state(&self) -> Result<EtState> {
-        let matrix = |name: &str| -> Result<Array2<f64>> {
-            let t = self.weight(name)?;
-            let (rows, cols) = match t.size()[..] {
-                [r, c] => (r as usize, c as usize),
-                _ => return Err(Error::Mapping(format!("{name} has shape {:?}, expected a matrix", t.size()))),
-            };
-            Ok(Array2::from_shape_vec((rows, cols), to_f64(t)).expect("size matches"))
-        };
-        let descriptor = |group: &str, mode| -> Result<EtDescriptor> {
-            Ok(EtDescriptor {
-                obs: TruncatedBasis::from_vectors(matrix(&format!("ET_{group}_descriptor.U_obs_trunc"))?),
-                pred: TruncatedBasis::from_vectors(matrix(&format!("ET_{group}_descriptor.U_pred_trunc"))?),
-                mode,
-            })
-        };
-        let space = EtSpace {
-            moving: descriptor("m", NormMode::MOVING)?,
-            stationary: descriptor("s", NormMode::STATIC)?,
-            static_dist: self.dataset.static_dist(),
-        };
-        let anchors = SpaceAnchors {
-            moving: Anchors::from_centers(matrix("ET_m_anchor.C_anchor")?),
-            stationary: Anchors::from_centers(matrix("ET_s_anchor.C_anchor")?),
-        };
-        Ok(EtState { space, anchors })
+        let origin = self.dir.join("weights.safetensors").display().to_string();
+        Ok(EtState::from_official(|name| self.weights.get(name), self.dataset.static_dist(), &origin)?)
     }
 
     /// The batch: observed and future trajectories (as the official loader stores them, in

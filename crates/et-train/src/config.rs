@@ -311,6 +311,14 @@ pub struct TrainConfig {
     /// unset is linfa's, with which every committed cell was fitted.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kmeans: Option<et_anchors::KMeansAlgorithm>,
+    /// The descriptor bases and anchors read from an official EigenTrajectory `state_dict` in
+    /// safetensors (such as `tests/fixtures/parity/sgcn/weights.safetensors`, zara1's) instead of
+    /// fitted, so that a run starts from exactly the official code's ET state
+    /// (`EtState::read_official`); the checkpoints store the values read, as they store a fitted
+    /// state. Unset fits them on train + val, as every cell. A study option (docs/table3.md), not
+    /// the method's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub et_state_file: Option<String>,
     /// ET space only: the weights of the loss's three terms (`{"coeff": w, "ade": α, "fde": β}`);
     /// unset is the reference's, all 1. A study option (docs/ablations.md), not the method's.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -356,6 +364,7 @@ impl Default for TrainConfig {
             gaussian_output: None,
             agentformer: None,
             kmeans: None,
+            et_state_file: None,
             loss_weights: None,
             patience: None,
             model_scale: None,
@@ -506,6 +515,14 @@ impl TrainConfig {
                         Space::Euclidean => "Euclidean",
                     }
                 ));
+            }
+        }
+        if self.et_state_file.is_some() {
+            if self.space != Space::Et && !self.et_input() {
+                return bad("et_state_file holds an ET state: it needs ET space or \"input\": \"et\"".into());
+            }
+            if self.kmeans.is_some() {
+                return bad("et_state_file brings its own anchors: leave kmeans unset".into());
             }
         }
         if self.model_scale.is_some_and(|scale| !(scale.is_finite() && scale > 0.0)) {

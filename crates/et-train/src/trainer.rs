@@ -405,8 +405,8 @@ pub fn train(config: &TrainConfig, dir: &Path, options: &RunOptions) -> Result<T
 }
 
 /// The ET state of a run and its record: the resumed run's own, checked against the config, or
-/// else fitted on train + val (through the state cache where the options name one) in a fresh
-/// record that keeps the fitting time.
+/// else read from the config's `et_state_file` or fitted on train + val, in a fresh record that
+/// keeps the time it took.
 fn run_state(
     config: &TrainConfig,
     record: Option<RunRecord>,
@@ -420,6 +420,32 @@ fn run_state(
         check_state(&state, config, &snapshot.join("state.json"))?;
         return Ok((state, record));
     }
+    let started = Instant::now();
+    let state = match &config.et_state_file {
+        Some(file) => {
+            let state = EtState::read_official(Path::new(file), config.static_dist())?;
+            // Checked as stored: the k-column future basis, which pred_svd false replaces below.
+            check_state(&state, &TrainConfig { pred_svd: true, ..config.clone() }, Path::new(file))?;
+            phase(format!("ET descriptor and anchors read from {file}, not fitted"));
+            state
+        }
+        None => fit_state(config, [train, val], options, phase)?,
+    };
+    let state = match config.anchors.unwrap_or_default() {
+        Anchoring::Kmeans => state,
+        Anchoring::None => without_anchors(state),
+    };
+    let state = if config.pred_svd { state } else { state.without_future_basis() };
+    Ok((state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde")))
+}
+
+/// The ET state fitted on train + val, through the options' state cache where they name one.
+fn fit_state(
+    config: &TrainConfig,
+    [train, val]: [&SplitData; 2],
+    options: &RunOptions,
+    phase: &dyn Fn(String),
+) -> Result<EtState> {
     let started = Instant::now();
     let (obs, fut) = et_data::stack_splits(&[train, val]);
     let anchors = AnchorParams::new(config.num_samples).seed(config.seed).algorithm(config.kmeans.unwrap_or_default());
@@ -436,12 +462,7 @@ fn run_state(
         obs.shape()[0],
         started.elapsed().as_secs_f64()
     ));
-    let state = match config.anchors.unwrap_or_default() {
-        Anchoring::Kmeans => state,
-        Anchoring::None => without_anchors(state),
-    };
-    let state = if config.pred_svd { state } else { state.without_future_basis() };
-    Ok((state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde")))
+    Ok(state)
 }
 
 /// The state with every anchor zero (config `"anchors": "none"`), stored so in the checkpoint.

@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use et_anchors::{AnchorParams, AnchorSpace, CheckedAnchorParams, Frame, FrameAnchors, KMeansAlgorithm};
-use et_data::Split;
+use et_data::{Split, SplitData};
 use et_descriptor::{NormMode, moving_mask, with_y_mirror};
 use et_model::EtState;
 use et_train::{TrainConfig, load_split};
@@ -181,17 +181,30 @@ pub fn anchor_scores(
     for &variant in variants {
         let fitted = Fitted::fit(variant, obs.view(), fut.view(), &config, &params)
             .with_context(|| format!("{dataset}: fitting the {} anchors", variant.key()))?;
-        let (mut ade, mut fde) = (Vec::new(), Vec::new());
-        for scene in &test.scenes {
-            let pred = fitted.futures(scene.obs.view())?;
-            ade.extend(et_metrics::ade(pred.view(), scene.fut.view())?);
-            fde.extend(et_metrics::fde(pred.view(), scene.fut.view())?);
-        }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        scores.push([mean(&ade), mean(&fde)]);
-        pedestrians = ade.len();
+        let (score, scored) = best_of_s(&test, |obs| fitted.futures(obs))?;
+        scores.push(score);
+        pedestrians = scored;
     }
     Ok((scores, pedestrians))
+}
+
+/// Mean best-of-S ADE and FDE over every pedestrian of `test` of the S paths `futures` gives each
+/// scene's observation, and the number of pedestrians.
+///
+/// # Shapes
+/// `futures`: `(N, T_obs, 2)` → `(S, N, T_pred, 2)`.
+pub fn best_of_s(
+    test: &SplitData,
+    futures: impl Fn(ArrayView3<f64>) -> Result<Array4<f64>>,
+) -> Result<([f64; 2], usize)> {
+    let (mut ade, mut fde) = (Vec::new(), Vec::new());
+    for scene in &test.scenes {
+        let pred = futures(scene.obs.view())?;
+        ade.extend(et_metrics::ade(pred.view(), scene.fut.view())?);
+        fde.extend(et_metrics::fde(pred.view(), scene.fut.view())?);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(([mean(&ade), mean(&fde)], ade.len()))
 }
 
 /// Options of `cargo xtask study anchor-frames`.

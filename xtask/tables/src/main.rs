@@ -18,6 +18,8 @@ mod cells;
 #[cfg(feature = "torch")]
 mod configs;
 #[cfg(feature = "torch")]
+mod official_state;
+#[cfg(feature = "torch")]
 mod paper;
 #[cfg(feature = "torch")]
 mod patience;
@@ -111,6 +113,8 @@ enum Study {
     SddTracks(study::SddTracksArgs),
     /// Score the anchors alone clustered in other frames beside Table 4's two anchor rows.
     AnchorFrames(anchor_frames::Args),
+    /// Compare our fitted ET state with the official code's (the parity fixtures' weights).
+    OfficialState(official_state::Args),
 }
 
 #[cfg(feature = "torch")]
@@ -181,6 +185,8 @@ fn main() -> anyhow::Result<()> {
         Command::Study { study: Study::AnchorFrames(args) } => anchor_frames::run(&args),
         #[cfg(feature = "torch")]
         Command::Study { study: Study::SddTracks(args) } => study::run_sdd_tracks(&args),
+        #[cfg(feature = "torch")]
+        Command::Study { study: Study::OfficialState(args) } => official_state::run(&args),
     }
 }
 
