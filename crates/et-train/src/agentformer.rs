@@ -139,9 +139,6 @@ impl AgentformerRun {
     /// Checks the section against the rest of `config` (baseline agentformer, Euclidean).
     pub(crate) fn validate(&self, config: &TrainConfig) -> Result<()> {
         let bad = |message: String| Err(Error::Config(format!("agentformer: {message}")));
-        if !af::DATASETS.contains(&config.dataset.as_str()) {
-            return bad(format!("the Euclidean AgentFormer has configs for {:?} only", af::DATASETS));
-        }
         if (config.obs_len, config.pred_len) != (af::PAST_FRAMES as usize, af::FUTURE_FRAMES as usize) {
             return bad(format!(
                 "its samples are {} + {} frames (obs_len, pred_len)",
