@@ -12,8 +12,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use et_anchors::{AnchorParams, KMeansAlgorithm};
+use et_anchors::{AnchorParams, Anchors, KMeansAlgorithm};
 use et_data::Split;
+use et_descriptor::TruncatedBasis;
 use et_model::EtState;
 use et_parity::Fixture;
 use et_train::{TrainConfig, load_split};
@@ -37,6 +38,11 @@ pub struct Args {
     /// The seed of our fits (the cells' training seed).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also write our linfa state with every basis column's sign (and the anchors' coefficients
+    /// with them) aligned to the official state, in the official tensors' names: a state that
+    /// differs from the official one in its anchors only, for `et_state_file`.
+    #[arg(long)]
+    export_aligned: Option<PathBuf>,
     /// Only print the report (results/ is left as it is).
     #[arg(long)]
     report_only: bool,
@@ -89,6 +95,35 @@ pub fn state_gap(state: &EtState, reference: &EtState) -> StateGap {
         anchor_nearest[g] = nearest_distances(aligned.view(), their_anchors.centers());
     }
     StateGap { basis_max, subspace_max, flipped, anchor_nearest }
+}
+
+/// `state` with each basis column's sign flipped where that aligns it with `reference`'s, and
+/// each anchor coefficient with its future-basis column: the same model, in `reference`'s signs.
+pub fn sign_aligned_state(state: &EtState, reference: &EtState) -> EtState {
+    let mut aligned = state.clone();
+    let flip = |basis: &mut TruncatedBasis, signs: &[f64]| {
+        let mut u = basis.vectors().to_owned();
+        for (mut column, sign) in u.columns_mut().into_iter().zip(signs) {
+            column *= *sign;
+        }
+        *basis = TruncatedBasis::from_vectors(u);
+    };
+    let groups = [
+        (&mut aligned.space.moving, &mut aligned.anchors.moving, &reference.space.moving),
+        (&mut aligned.space.stationary, &mut aligned.anchors.stationary, &reference.space.stationary),
+    ];
+    for (descriptor, anchors, theirs) in groups {
+        let (obs_signs, _) = sign_aligned(descriptor.obs.vectors(), theirs.obs.vectors());
+        let (pred_signs, _) = sign_aligned(descriptor.pred.vectors(), theirs.pred.vectors());
+        flip(&mut descriptor.obs, &obs_signs);
+        flip(&mut descriptor.pred, &pred_signs);
+        let mut centres = anchors.centers().to_owned();
+        for (mut row, sign) in centres.axis_iter_mut(Axis(0)).zip(&pred_signs) {
+            row *= *sign;
+        }
+        *anchors = Anchors::from_centers(centres);
+    }
+    aligned
 }
 
 /// Each column's sign (±1) that best aligns `ours` with `reference` (the sign of their dot
@@ -172,6 +207,12 @@ pub fn run(args: &Args) -> Result<()> {
     for kmeans in [KMeansAlgorithm::Linfa, KMeansAlgorithm::Sklearn] {
         let params = AnchorParams::new(config.num_samples).seed(args.seed).algorithm(kmeans);
         let ours = EtState::fit(obs.view(), fut.view(), config.k, config.static_dist(), &params)?;
+        if let (KMeansAlgorithm::Linfa, Some(path)) = (kmeans, &args.export_aligned)
+            && !args.report_only
+        {
+            sign_aligned_state(&ours, reference).write_official(path)?;
+            eprintln!("wrote {} (ours, linfa, in the official signs)", path.display());
+        }
         let (score, _) = best_of_s(&test, |o| Ok(ours.anchor_futures(o)?))?;
         let gap = state_gap(&ours, reference);
         eprintln!("ours ({}): {gap:?}, anchors alone {score:?}", kmeans.name());
@@ -189,6 +230,7 @@ pub fn run(args: &Args) -> Result<()> {
         "anchors_alone_official": official_score,
         "ours": rows.iter().map(|(k, g, s)| json!({"kmeans": k.name(), "gap": gap_json(g), "anchors_alone": s})).collect::<Vec<_>>(),
         "test_pedestrians": pedestrians,
+        "exported_aligned": args.export_aligned,
         "provenance": provenance(started.elapsed().as_secs_f64(), json!({"seed": args.seed, "fixtures": root})),
     });
     finish(&md, value, &args.out_dir.join("studies").join("official-state"), !args.report_only)
@@ -259,17 +301,17 @@ mod tests {
         let fixture = Fixture::load("sgcn").expect("the sgcn parity fixture");
         let official = fixture.et_state().expect("its state");
         let mut ours = official.clone();
-        let flip = |basis: &mut et_descriptor::TruncatedBasis, column: usize| {
+        let flip = |basis: &mut TruncatedBasis, column: usize| {
             let mut u = basis.vectors().to_owned();
             u.column_mut(column).mapv_inplace(|v| -v);
-            *basis = et_descriptor::TruncatedBasis::from_vectors(u);
+            *basis = TruncatedBasis::from_vectors(u);
         };
         flip(&mut ours.space.moving.pred, 3);
         flip(&mut ours.space.moving.obs, 1);
         let mut anchors = ours.anchors.moving.centers().to_owned();
         anchors.row_mut(3).mapv_inplace(|v| -v);
         let reversed: Vec<usize> = (0..anchors.ncols()).rev().collect();
-        ours.anchors.moving = et_anchors::Anchors::from_centers(anchors.select(Axis(1), &reversed));
+        ours.anchors.moving = Anchors::from_centers(anchors.select(Axis(1), &reversed));
         let gap = state_gap(&ours, &official);
         assert!(gap.basis_max < 1e-12 && gap.subspace_max < 1e-6, "{gap:?}");
         assert_eq!(gap.flipped, [vec![3], vec![]]);
@@ -277,10 +319,40 @@ mod tests {
 
         let mut moved = official.anchors.stationary.centers().to_owned();
         moved[[0, 5]] += 0.5;
-        ours.anchors.stationary = et_anchors::Anchors::from_centers(moved);
+        ours.anchors.stationary = Anchors::from_centers(moved);
         let gap = state_gap(&ours, &official);
         let moved_by = gap.anchor_nearest[1][1];
         assert!(moved_by > 1e-3 && moved_by <= 0.5 + 1e-12, "{gap:?}");
+    }
+
+    /// Aligned, a state with flipped signs has no flipped column left and the same anchors in
+    /// the reference's signs; its futures are unchanged (a sign flip of a column and its
+    /// coefficient is the same model).
+    #[test]
+    fn a_sign_aligned_state_is_the_same_model_in_the_reference_signs() {
+        let official = Fixture::load("sgcn").expect("the sgcn parity fixture").et_state().expect("its state");
+        let mut flipped = official.clone();
+        let mut u = flipped.space.stationary.pred.vectors().to_owned();
+        u.column_mut(2).mapv_inplace(|v| -v);
+        flipped.space.stationary.pred = TruncatedBasis::from_vectors(u);
+        let mut centres = flipped.anchors.stationary.centers().to_owned();
+        centres.row_mut(2).mapv_inplace(|v| -v);
+        flipped.anchors.stationary = Anchors::from_centers(centres);
+        assert_eq!(state_gap(&flipped, &official).flipped, [vec![], vec![2]]);
+        let aligned = sign_aligned_state(&flipped, &official);
+        // (States compare matrix by matrix: a read basis has NaN singular values.)
+        assert_eq!(aligned.anchors, official.anchors, "aligning undoes the anchors' flip exactly");
+        for (ours, theirs) in
+            [(&aligned.space.moving, &official.space.moving), (&aligned.space.stationary, &official.space.stationary)]
+        {
+            assert_eq!((ours.obs.vectors(), ours.pred.vectors()), (theirs.obs.vectors(), theirs.pred.vectors()));
+        }
+        let obs = Fixture::load("sgcn").expect("fixture").batch().expect("its batch").0;
+        let worst = (&flipped.anchor_futures(obs.view()).expect("futures")
+            - &official.anchor_futures(obs.view()).expect("futures"))
+            .iter()
+            .fold(0.0_f64, |m, d| m.max(d.abs()));
+        assert!(worst < 1e-9, "a flipped column with its coefficients is the same model: {worst}");
     }
 
     /// A vector outside the span counts with its orthogonal part only.
@@ -298,6 +370,7 @@ mod tests {
             backbones: vec!["sgcnn".into()],
             fixtures: None,
             seed: 0,
+            export_aligned: None,
             report_only: true,
             out_dir: std::env::temp_dir(),
         };
