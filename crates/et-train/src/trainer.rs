@@ -424,8 +424,6 @@ fn run_state(
     let state = match &config.et_state_file {
         Some(file) => {
             let state = EtState::read_official(Path::new(file), config.static_dist())?;
-            // Checked as stored: the k-column future basis, which pred_svd false replaces below.
-            check_state(&state, &TrainConfig { pred_svd: true, ..config.clone() }, Path::new(file))?;
             phase(format!("ET descriptor and anchors read from {file}, not fitted"));
             state
         }
@@ -436,6 +434,9 @@ fn run_state(
         Anchoring::None => without_anchors(state),
     };
     let state = if config.pred_svd { state } else { state.without_future_basis() };
+    if let Some(file) = &config.et_state_file {
+        check_state(&state, config, Path::new(file))?;
+    }
     Ok((state, RunRecord::fresh(started.elapsed().as_secs_f64(), "min_fde")))
 }
 
