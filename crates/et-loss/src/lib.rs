@@ -78,6 +78,25 @@ impl LossWeights {
     }
 }
 
+/// The Euclidean norm over `dim`, with the values and gradients of libtorch's
+/// `norm(2, dim)` (gradient `x / ‖x‖`, and 0 where the norm is 0), computed as a sum of squares
+/// and a square root.
+///
+/// libtorch's own 2-norm reduction goes through a generic, unvectorised kernel that builds an
+/// iterator per output element; over the 2 coordinates or k coefficients of ≈ 10⁵ outputs per
+/// batch it was about half of a collated training epoch (the `norm` bench of this crate measures
+/// both).
+///
+/// # Shapes
+/// `x`: any shape → `x` without `dim`.
+pub fn euclidean_norm(x: &Tensor, dim: i64) -> Tensor {
+    let squares = x.square().sum_dim_intlist(&[dim][..], false, Kind::Float);
+    // The square root's gradient is infinite at 0: take the root only where the sum is not 0
+    // (a NaN sum stays NaN, as in libtorch's norm).
+    let nonzero = squares.ne(0.0);
+    squares.where_scalarother(&nonzero, 1.0).sqrt().where_scalarother(&nonzero, 0.0)
+}
+
 /// The winner-takes-all terms from distances: each term takes its own best sample.
 ///
 /// # Shapes
@@ -95,8 +114,8 @@ pub fn wta_loss(coeff_dist: &Tensor, point_errors: &Tensor) -> EtLoss {
 /// # Shapes
 /// `c_hat`: `(k, N, S)`, `c_gt`: `(k, N)`, `pred`: `(S, N, T, 2)`, `gt`: `(N, T, 2)`.
 pub fn et_loss(c_hat: &Tensor, c_gt: &Tensor, pred: &Tensor, gt: &Tensor) -> EtLoss {
-    let coeff_dist = (c_hat - c_gt.unsqueeze(2)).norm_scalaropt_dim(2, [0], false); // (N, S)
-    let errors = (pred - gt.unsqueeze(0)).norm_scalaropt_dim(2, [3], false); // (S, N, T)
+    let coeff_dist = euclidean_norm(&(c_hat - c_gt.unsqueeze(2)), 0); // (N, S)
+    let errors = euclidean_norm(&(pred - gt.unsqueeze(0)), 3); // (S, N, T)
     wta_loss(&coeff_dist, &errors.permute([1, 2, 0]))
 }
 

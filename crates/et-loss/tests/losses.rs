@@ -1,6 +1,6 @@
 //! Losses on hand-computed cases.
 
-use et_loss::{LossWeights, bivariate_nll, diagonal_gaussian_nll, et_loss};
+use et_loss::{LossWeights, bivariate_nll, diagonal_gaussian_nll, et_loss, euclidean_norm};
 use tch::{Kind, Tensor};
 
 fn t(values: &[f32], shape: &[i64]) -> Tensor {
@@ -94,4 +94,39 @@ fn the_diagonal_gaussian_nll_is_each_elements_normal_log_density_averaged_and_cl
     // Far away the density is clamped at 1e-20, as the bivariate one.
     let far = diagonal_gaussian_nll(&params.narrow(0, 0, 1), &t(&[100.0], &[1, 1])).double_value(&[]);
     assert!((far - 46.0517).abs() < 1e-3, "{far}");
+}
+
+#[test]
+fn euclidean_norm_has_libtorchs_values_and_gradients_zero_vectors_included() {
+    tch::manual_seed(3);
+    // `(N, 2T, S)` as the reconstruction gives it, with whole zero vectors (both coordinates of a
+    // step) and a zero coordinate beside a non-zero one.
+    let base = Tensor::randn([5, 2 * 4, 3], (Kind::Float, tch::Device::Cpu));
+    let _ = base.narrow(0, 0, 1).narrow(1, 0, 2).fill_(0.0);
+    let _ = base.narrow(0, 1, 1).narrow(1, 2, 1).fill_(0.0);
+    let leaf = base.set_requires_grad(true);
+    // The training loss's view (coordinates in the middle), the last axis, and a strided input.
+    type Input = fn(&Tensor) -> Tensor;
+    let cases: [(&str, Input, i64); 3] = [
+        ("coordinates", |x| x.view([5, 4, 2, 3]), 2),
+        ("samples", |x| x.view([5, 4, 2, 3]), 3),
+        ("strided", |x| x.transpose(1, 2), 2),
+    ];
+    let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+    for (name, input, dim) in &cases {
+        let gradient = |norm: &dyn Fn(&Tensor) -> Tensor| {
+            let value = norm(&input(&leaf));
+            let weights = Tensor::ones_like(&value).cumsum(0, Kind::Float);
+            let grad = Tensor::run_backward(&[(&value * weights).sum(Kind::Float)], &[&leaf], false, false);
+            (value, grad[0].shallow_clone())
+        };
+        let (ours, ours_grad) = gradient(&|x| euclidean_norm(x, *dim));
+        let (theirs, theirs_grad) = gradient(&|x| x.norm_scalaropt_dim(2, [*dim], false));
+        assert_eq!(ours.size(), theirs.size(), "{name}");
+        assert!(gap(&ours, &theirs) < 1e-6, "{name}: values differ by {}", gap(&ours, &theirs));
+        assert_eq!(ours_grad.isfinite().all().int64_value(&[]), 1, "{name}: a non-finite gradient");
+        assert!(gap(&ours_grad, &theirs_grad) < 1e-6, "{name}: gradients differ by {}", gap(&ours_grad, &theirs_grad));
+    }
+    let zero = euclidean_norm(&Tensor::zeros([3, 2], (Kind::Float, tch::Device::Cpu)), 1);
+    assert_eq!(zero.abs().sum(Kind::Float).double_value(&[]), 0.0, "exactly 0, not a tiny positive value");
 }

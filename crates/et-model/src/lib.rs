@@ -36,7 +36,7 @@ pub use official::OFFICIAL_STATE_NAMES;
 use et_anchors::{AnchorParams, AnchorSpace, Anchors, SpaceAnchors};
 use et_backbone::{Backbone, EtInput};
 use et_descriptor::{EtSpace, NormParams, TruncatedBasis, with_y_mirror};
-use et_loss::{EtLoss, et_loss, wta_loss};
+use et_loss::{EtLoss, et_loss, euclidean_norm, wta_loss};
 use ndarray::{Array2, Array4, ArrayView3, Axis};
 use tch::{Device, Kind, Tensor};
 
@@ -437,11 +437,11 @@ impl EigenTrajectory {
         let n = batch.num_peds();
         let correction = self.backbone.forward(&batch.input, train)?; // (k, N, S)
         let c_hat = &batch.anchors + correction.permute([1, 0, 2]); // (N, k, S)
-        let coeff_dist = (&c_hat - targets.coeffs.transpose(0, 1).unsqueeze(2)).norm_scalaropt_dim(2, [1], false);
+        let coeff_dist = euclidean_norm(&(&c_hat - targets.coeffs.transpose(0, 1).unsqueeze(2)), 1);
         let s = c_hat.size()[2];
         let diff = batch.u_pred.bmm(&c_hat) - &targets.normalised; // (N, 2T, S)
         let t = diff.size()[1] / 2;
-        let errors = diff.view([n, t, 2, s]).norm_scalaropt_dim(2, [2], false) * &targets.inv_scale; // (N, T, S)
+        let errors = euclidean_norm(&diff.view([n, t, 2, s]), 2) * &targets.inv_scale; // (N, T, S)
         Ok(wta_loss(&coeff_dist, &errors))
     }
 }
