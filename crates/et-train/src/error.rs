@@ -23,9 +23,11 @@ pub enum Error {
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
-    /// The validation metric became NaN or infinite: the weights are lost, stop rather than train on.
+    /// The weights became NaN or infinite: stop rather than train on. (A non-finite validation
+    /// metric of finite weights is recorded, never selected, and training goes on, as in the
+    /// reference.)
     #[error(
-        "training diverged at epoch {epoch}: the validation metric is not finite (mean training loss {loss}); the last good snapshot is kept"
+        "training diverged at epoch {epoch}: the weights are not finite (mean training loss {loss}); the last good snapshot is kept"
     )]
     Diverged {
         /// The epoch (0-based).

@@ -21,6 +21,11 @@ fn unversioned() -> u32 {
     1
 }
 
+/// A number, or NaN for the `null` that JSON writes in place of a non-finite one.
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
+}
+
 /// One epoch of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochRecord {
@@ -38,7 +43,9 @@ pub struct EpochRecord {
     /// Optimizer steps taken.
     #[serde(default)]
     pub steps: Option<usize>,
-    /// The validation (selection) metric.
+    /// The validation (selection) metric; NaN where it was not finite, written as `null` (the
+    /// reference's strict `<` never selects such an epoch, and its training goes on).
+    #[serde(deserialize_with = "nan_for_null")]
     pub val: f64,
     /// Seconds of training.
     pub train_seconds: f64,
@@ -160,6 +167,29 @@ mod tests {
         assert_eq!(written["version"], RECORD_VERSION);
         assert_eq!(written["note"], "kept");
         assert_eq!(RunRecord::from_json(written, Path::new("state.json")).expect("rereads").history, record.history);
+    }
+
+    #[test]
+    fn a_non_finite_validation_metric_round_trips_as_nan() {
+        let mut record = RunRecord::fresh(0.0, "nll");
+        let epoch = |epoch, val| EpochRecord {
+            epoch,
+            lr: 0.01,
+            train_loss: -1.0,
+            train_terms: BTreeMap::new(),
+            steps: Some(1),
+            val,
+            train_seconds: 1.0,
+            val_seconds: None,
+        };
+        record.history = vec![epoch(0, -0.5), epoch(1, f64::NAN), epoch(2, f64::INFINITY)];
+        let written = record.to_json();
+        assert!(written["history"][1]["val"].is_null() && written["history"][2]["val"].is_null());
+        let read = RunRecord::from_json(written, Path::new("state.json")).expect("a null val reads");
+        assert_eq!(read.history[0].val, -0.5);
+        assert!(read.history[1].val.is_nan() && read.history[2].val.is_nan());
+        let text = serde_json::json!({"epoch": 0, "lr": 0.01, "train_loss": 1.0, "val": "x", "train_seconds": 1.0});
+        assert!(serde_json::from_value::<EpochRecord>(text).is_err(), "only null stands for a non-finite value");
     }
 
     #[test]

@@ -574,7 +574,10 @@ fn run_epochs(
         let val_started = Instant::now();
         let val = learner.validate()?;
         let val_seconds = val_started.elapsed().as_secs_f64();
-        if !val.is_finite() {
+        // The reference saves on a strict new minimum only, so a non-finite metric (a saturated
+        // correlation in a Gaussian head, say) is never selected and its training goes on;
+        // weights that are no longer finite cannot recover.
+        if !val.is_finite() && !weights_finite(learner.vars()) {
             return Err(Error::Diverged { epoch, loss });
         }
         let improved = val < best;
@@ -641,6 +644,11 @@ fn run_epochs(
     steps_bar.finish_and_clear();
     bar.finish_and_clear();
     Ok(summary_of(&record, config, start_epoch, train_seconds))
+}
+
+/// Whether every trainable and frozen tensor of `vars` is finite.
+fn weights_finite(vars: &VarStore) -> bool {
+    vars.variables().values().all(|t| t.isfinite().all().int64_value(&[]) == 1)
 }
 
 /// Where the run of `record` stands, `train_seconds` having been spent on its epochs from
@@ -1110,5 +1118,82 @@ impl Trained {
             )));
         }
         Ok((futures, protocol))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::cell::Cell;
+
+    use super::*;
+    use crate::optim::Sgd;
+
+    /// A learner whose validation metrics are scripted, one per epoch, and whose one weight
+    /// becomes NaN in the epoch `poison_at`.
+    struct Scripted {
+        vals: Vec<f64>,
+        poison_at: Option<usize>,
+        epoch: Cell<usize>,
+        vars: VarStore,
+        optimizer: Sgd,
+    }
+
+    impl Scripted {
+        fn new(vals: &[f64], poison_at: Option<usize>) -> Self {
+            let vars = VarStore::new(Device::Cpu);
+            let _ = vars.root().zeros("w", &[2]);
+            let optimizer = Sgd::new(vars.variables().into_iter().collect());
+            Self { vals: vals.to_vec(), poison_at, epoch: Cell::new(0), vars, optimizer }
+        }
+    }
+
+    impl Learner for Scripted {
+        fn train_epoch(&mut self, epoch: usize, _lr: f64, _steps: &ProgressBar) -> Result<EpochLoss> {
+            self.epoch.set(epoch);
+            if self.poison_at == Some(epoch) {
+                let _ = self.vars.variables()["w"].detach().fill_(f64::NAN);
+            }
+            Ok(EpochLoss { means: LossMeans { total: 1.0, terms: BTreeMap::new() }, steps: 1 })
+        }
+        fn validate(&self) -> Result<f64> {
+            Ok(self.vals[self.epoch.get()])
+        }
+        fn vars(&self) -> &VarStore {
+            &self.vars
+        }
+        fn optimizer(&self) -> &dyn Optimizer {
+            &self.optimizer
+        }
+        fn extra_state(&self) -> Value {
+            Value::Null
+        }
+    }
+
+    fn run(learner: &mut Scripted, dir: &Path) -> Result<TrainSummary> {
+        let config = TrainConfig { num_epochs: learner.vals.len(), ..TrainConfig::default() };
+        run_epochs(learner, &config, dir, RunRecord::fresh(0.0, "nll"), &RunOptions::default())
+    }
+
+    #[test]
+    fn a_non_finite_validation_metric_is_never_selected_and_training_goes_on() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let summary = run(&mut Scripted::new(&[3.0, 2.0, f64::NAN, f64::INFINITY, 1.5], None), dir.path())
+            .expect("finite weights train on");
+        assert_eq!((summary.epochs, summary.best_epoch, summary.best_val), (5, 4, 1.5));
+        let record = read_record(&dir.path().join("latest")).expect("the record reads back");
+        let vals: Vec<f64> = record.history.iter().map(|e| e.val).collect();
+        assert_eq!(&vals[..2], &[3.0, 2.0]);
+        assert!(vals[2].is_nan() && vals[3].is_nan() && vals[4] == 1.5, "{vals:?}");
+        assert_eq!(read_record(&dir.path().join("best")).expect("best").best_epoch, Some(4));
+    }
+
+    #[test]
+    fn non_finite_weights_stop_the_run_and_keep_the_last_good_snapshot() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let error = run(&mut Scripted::new(&[3.0, 2.0, f64::NAN, 1.0], Some(2)), dir.path()).expect_err("diverged");
+        assert!(matches!(error, Error::Diverged { epoch: 2, .. }), "{error}");
+        assert!(error.to_string().contains("the weights are not finite"), "{error}");
+        let record = read_record(&dir.path().join("latest")).expect("the last good snapshot");
+        assert_eq!((record.epochs_done, record.best_epoch), (2, Some(1)));
     }
 }

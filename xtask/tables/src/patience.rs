@@ -61,7 +61,11 @@ pub fn run(args: &Args) -> Result<()> {
             .as_array()
             .with_context(|| format!("{}: no history", path.display()))?
             .iter()
-            .map(|h| h["val"].as_f64().with_context(|| format!("{}: a val is not a number", path.display())))
+            // `null`: a non-finite metric (never an improvement, as NaN in the replay).
+            .map(|h| match &h["val"] {
+                Value::Null => Ok(f64::NAN),
+                v => v.as_f64().with_context(|| format!("{}: a val is not a number", path.display())),
+            })
             .collect::<Result<_>>()?;
         let best = record["best_epoch"].as_u64().with_context(|| format!("{}: no best_epoch", path.display()))?;
         let outcomes: Vec<Value> = args
