@@ -3,7 +3,7 @@
 //! epochs each would have saved. Read from the committed histories only (no training), written
 //! to `results/studies/patience.{md,json}`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use et_train::TrainConfig;
@@ -40,6 +40,20 @@ pub fn replay(history: &[f64], patience: usize) -> (usize, usize) {
     (best_epoch.unwrap_or(0), history.len())
 }
 
+/// The validation metric of every epoch of a run record (`path` names it in errors); NaN for the
+/// `null` a non-finite metric is written as, which the replay never takes as an improvement.
+fn validation_history(record: &Value, path: &Path) -> Result<Vec<f64>> {
+    record["history"]
+        .as_array()
+        .with_context(|| format!("{}: no history", path.display()))?
+        .iter()
+        .map(|h| match &h["val"] {
+            Value::Null => Ok(f64::NAN),
+            v => v.as_f64().with_context(|| format!("{}: a val is not a number", path.display())),
+        })
+        .collect()
+}
+
 /// Replays every finished full-length cell under each patience and writes the study.
 pub fn run(args: &Args) -> Result<()> {
     let cells_dir = args.out_dir.join("cells");
@@ -57,16 +71,7 @@ pub fn run(args: &Args) -> Result<()> {
         let path = cells_dir.join(&name).join("run/latest/state.json");
         let record: Value =
             serde_json::from_str(&std::fs::read_to_string(&path)?).with_context(|| format!("{}", path.display()))?;
-        let history: Vec<f64> = record["history"]
-            .as_array()
-            .with_context(|| format!("{}: no history", path.display()))?
-            .iter()
-            // `null`: a non-finite metric (never an improvement, as NaN in the replay).
-            .map(|h| match &h["val"] {
-                Value::Null => Ok(f64::NAN),
-                v => v.as_f64().with_context(|| format!("{}: a val is not a number", path.display())),
-            })
-            .collect::<Result<_>>()?;
+        let history = validation_history(&record, &path)?;
         let best = record["best_epoch"].as_u64().with_context(|| format!("{}: no best_epoch", path.display()))?;
         let outcomes: Vec<Value> = args
             .patience
@@ -119,7 +124,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::replay;
+    use super::{replay, validation_history};
 
     #[test]
     fn replay_stops_p_epochs_after_the_best() {
@@ -131,5 +136,18 @@ mod tests {
         assert_eq!(replay(&history, 3), (4, 8));
         // P = 4 reaches the late best at epoch 8.
         assert_eq!(replay(&history, 4), (8, 9));
+    }
+
+    #[test]
+    fn a_null_metric_reads_as_nan_and_is_never_the_selected_epoch() {
+        let record = serde_json::json!({"history": [{"val": 2.0}, {"val": null}, {"val": 1.5}, {"val": null}]});
+        let path = std::path::Path::new("cells/x/run/latest/state.json");
+        let history = validation_history(&record, path).expect("null is a non-finite metric");
+        assert!(history[0] == 2.0 && history[1].is_nan() && history[2] == 1.5 && history[3].is_nan());
+        assert_eq!(replay(&history, 1), (0, 2), "NaN does not improve, so P = 1 stops after it");
+        assert_eq!(replay(&history, 2), (2, 4));
+        let text = serde_json::json!({"history": [{"val": "x"}]});
+        let error = validation_history(&text, path).expect_err("not a number").to_string();
+        assert!(error.contains("cells/x/run/latest/state.json"), "{error}");
     }
 }
