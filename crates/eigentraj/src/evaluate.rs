@@ -144,8 +144,9 @@ fn scene_record(scene: SceneInput, index: usize) -> Result<SceneRecord> {
 
 /// Reads and checks a predictions file; errors name the file, the scene and the array.
 fn read_predictions(path: &Path) -> Result<Predictions> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let input: Input = serde_json::from_str(&text).with_context(|| {
+    // Parsed from the file as it is read: a GCS test split's predictions are gigabytes of text.
+    let file = std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let input: Input = serde_json::from_reader(std::io::BufReader::new(file)).with_context(|| {
         format!("{}: not a predictions file (the schema is in `eigentraj evaluate --help`)", path.display())
     })?;
     if input.scenes.is_empty() {

@@ -1,13 +1,15 @@
 //! What `test` and `evaluate` write — predictions and metrics as JSON, CSV or NPZ, chosen by the
 //! output file's extension — and the scene record both commands fill.
 
-use std::io::Cursor;
+use std::io::{Cursor, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use et_metrics::PedMetrics;
-use ndarray::{Array1, Array2, Array3, Array4, ArrayView3, Axis, concatenate};
+use ndarray::{Array1, Array2, Array3, Array4, ArrayView3, ArrayView4, Axis, concatenate};
 use ndarray_npy::NpzWriter;
+use serde::Serialize;
+use serde::ser::{SerializeMap, Serializer};
 use serde_json::{Value, json};
 
 /// An output format, named by the file's extension.
@@ -77,74 +79,126 @@ pub fn integer_id(value: f64, what: &str) -> Result<i64> {
     }
 }
 
-/// `[N][T][2]` nested lists.
-fn nested3(a: ArrayView3<f64>) -> Value {
-    a.outer_iter().map(|p| p.outer_iter().map(|q| json!(q.to_vec())).collect::<Value>()).collect()
-}
-
 /// Writes `bytes` to `path` through a temporary file and a rename.
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     et_train::write_file_atomic(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// Writes predictions: JSON in `evaluate`'s input schema (so the file can be scored again), CSV
-/// with one row per point, or NPZ with the scenes concatenated along the pedestrian axis.
+/// with one row per point, or NPZ with the scenes concatenated along the pedestrian axis. JSON
+/// and CSV are streamed to the file (a GCS test split's are gigabytes: built in memory, its JSON
+/// once took 21 GB and the process was killed).
 pub fn write_predictions(path: &Path, scenes: &[SceneRecord], unit: &str, time_step_s: f64) -> Result<()> {
-    let bytes = match Format::of(path)? {
-        Format::Json => {
-            let scenes: Vec<Value> = scenes
-                .iter()
-                .map(|s| {
-                    let mut scene = json!({"gt": nested3(s.gt.view()), "pred": s.pred.outer_iter().map(nested3).collect::<Value>()});
-                    let fields = [
-                        ("file", s.file.as_ref().map(|f| json!(f))),
-                        ("frames", s.frames.as_ref().map(|f| json!(f))),
-                        ("peds", s.peds.as_ref().map(|p| json!(p))),
-                        ("obs", s.obs.as_ref().map(|o| nested3(o.view()))),
-                    ];
-                    for (key, value) in fields {
-                        if let Some(value) = value {
-                            scene[key] = value;
-                        }
-                    }
-                    scene
-                })
-                .collect();
-            serde_json::to_vec_pretty(&json!({"unit": unit, "time_step_s": time_step_s, "scenes": scenes}))?
+    let format = Format::of(path)?;
+    let bytes = match format {
+        Format::Npz => Some(predictions_npz(scenes).with_context(|| path.display().to_string())?),
+        Format::Json | Format::Csv => None,
+    };
+    et_fs::write_file_atomic_with(path, |out| match (format, &bytes) {
+        (_, Some(bytes)) => out.write_all(bytes),
+        (Format::Json, None) => {
+            let document = PredictionsJson { unit, time_step_s, scenes: SceneList(scenes) };
+            Ok(serde_json::to_writer_pretty(out, &document)?)
         }
-        Format::Csv => {
-            let mut out = csv::Writer::from_writer(Vec::new());
-            out.write_record(["scene", "file", "ped", "kind", "sample", "step", "frame", "x", "y"])?;
-            for (index, s) in scenes.iter().enumerate() {
-                let file = s.file.as_deref().unwrap_or("");
-                let mut row = |p: usize, kind: &str, sample: Option<usize>, future: bool, t: usize, xy: [f64; 2]| {
-                    let frame = s.frame(future, t).map_or(String::new(), |f| f.to_string());
-                    let sample = sample.map_or(String::new(), |k| k.to_string());
-                    let fields = [index.to_string(), file.to_string(), s.ped(p).to_string(), kind.into(), sample];
-                    let rest = [t.to_string(), frame, xy[0].to_string(), xy[1].to_string()];
-                    out.write_record(fields.iter().chain(&rest))
-                };
-                for p in 0..s.gt.shape()[0] {
-                    if let Some(obs) = &s.obs {
-                        for t in 0..obs.shape()[1] {
-                            row(p, "obs", None, false, t, [obs[[p, t, 0]], obs[[p, t, 1]]])?;
-                        }
-                    }
-                    for t in 0..s.gt.shape()[1] {
-                        row(p, "gt", None, true, t, [s.gt[[p, t, 0]], s.gt[[p, t, 1]]])?;
-                    }
-                    for k in 0..s.pred.shape()[0] {
-                        for t in 0..s.gt.shape()[1] {
-                            row(p, "pred", Some(k), true, t, [s.pred[[k, p, t, 0]], s.pred[[k, p, t, 1]]])?;
-                        }
-                    }
+        (_, None) => predictions_csv(out, scenes).map_err(std::io::Error::other),
+    })
+    .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// `evaluate`'s input document, serialised straight from the arrays.
+#[derive(Serialize)]
+struct PredictionsJson<'a> {
+    unit: &'a str,
+    time_step_s: f64,
+    scenes: SceneList<'a>,
+}
+
+struct SceneList<'a>(&'a [SceneRecord]);
+
+impl Serialize for SceneList<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.collect_seq(self.0.iter().map(SceneJson))
+    }
+}
+
+/// One scene: `gt`, `pred`, then whichever of `file`, `frames`, `peds` and `obs` it has.
+struct SceneJson<'a>(&'a SceneRecord);
+
+impl Serialize for SceneJson<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        let s = self.0;
+        let mut map = serializer.serialize_map(None)?;
+        map.serialize_entry("gt", &Nested3(s.gt.view()))?;
+        map.serialize_entry("pred", &Samples(s.pred.view()))?;
+        if let Some(file) = &s.file {
+            map.serialize_entry("file", file)?;
+        }
+        if let Some(frames) = &s.frames {
+            map.serialize_entry("frames", frames)?;
+        }
+        if let Some(peds) = &s.peds {
+            map.serialize_entry("peds", peds)?;
+        }
+        if let Some(obs) = &s.obs {
+            map.serialize_entry("obs", &Nested3(obs.view()))?;
+        }
+        map.end()
+    }
+}
+
+/// `[N][T][2]` nested lists.
+struct Nested3<'a>(ArrayView3<'a, f64>);
+
+impl Serialize for Nested3<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.collect_seq(
+            self.0.outer_iter().map(|path| {
+                path.outer_iter().map(|point| point.iter().copied().collect::<Vec<f64>>()).collect::<Vec<_>>()
+            }),
+        )
+    }
+}
+
+/// `[S][N][T][2]` nested lists.
+struct Samples<'a>(ArrayView4<'a, f64>);
+
+impl Serialize for Samples<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.collect_seq(self.0.outer_iter().map(Nested3))
+    }
+}
+
+/// One row per point: observed, ground-truth and predicted.
+fn predictions_csv(out: &mut impl Write, scenes: &[SceneRecord]) -> csv::Result<()> {
+    let mut out = csv::Writer::from_writer(out);
+    out.write_record(["scene", "file", "ped", "kind", "sample", "step", "frame", "x", "y"])?;
+    for (index, s) in scenes.iter().enumerate() {
+        let file = s.file.as_deref().unwrap_or("");
+        let mut row = |p: usize, kind: &str, sample: Option<usize>, future: bool, t: usize, xy: [f64; 2]| {
+            let frame = s.frame(future, t).map_or(String::new(), |f| f.to_string());
+            let sample = sample.map_or(String::new(), |k| k.to_string());
+            let fields = [index.to_string(), file.to_string(), s.ped(p).to_string(), kind.into(), sample];
+            let rest = [t.to_string(), frame, xy[0].to_string(), xy[1].to_string()];
+            out.write_record(fields.iter().chain(&rest))
+        };
+        for p in 0..s.gt.shape()[0] {
+            if let Some(obs) = &s.obs {
+                for t in 0..obs.shape()[1] {
+                    row(p, "obs", None, false, t, [obs[[p, t, 0]], obs[[p, t, 1]]])?;
                 }
             }
-            out.into_inner().context("cannot finish the CSV")?
+            for t in 0..s.gt.shape()[1] {
+                row(p, "gt", None, true, t, [s.gt[[p, t, 0]], s.gt[[p, t, 1]]])?;
+            }
+            for k in 0..s.pred.shape()[0] {
+                for t in 0..s.gt.shape()[1] {
+                    row(p, "pred", Some(k), true, t, [s.pred[[k, p, t, 0]], s.pred[[k, p, t, 1]]])?;
+                }
+            }
         }
-        Format::Npz => predictions_npz(scenes).with_context(|| path.display().to_string())?,
-    };
-    write(path, &bytes)
+    }
+    out.flush()?;
+    Ok(())
 }
 
 /// The scenes concatenated along the pedestrian axis: `gt (P, T, 2)`, `pred (S, P, T, 2)`,
