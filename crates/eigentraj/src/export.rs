@@ -89,20 +89,20 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
 /// and CSV are streamed to the file (a GCS test split's are gigabytes: built in memory, its JSON
 /// once took 21 GB and the process was killed).
 pub fn write_predictions(path: &Path, scenes: &[SceneRecord], unit: &str, time_step_s: f64) -> Result<()> {
-    let format = Format::of(path)?;
-    let bytes = match format {
-        Format::Npz => Some(predictions_npz(scenes).with_context(|| path.display().to_string())?),
-        Format::Json | Format::Csv => None,
-    };
-    et_fs::write_file_atomic_with(path, |out| match (format, &bytes) {
-        (_, Some(bytes)) => out.write_all(bytes),
-        (Format::Json, None) => {
+    let written = match Format::of(path)? {
+        Format::Json => et_fs::write_file_atomic_with(path, |out| {
             let document = PredictionsJson { unit, time_step_s, scenes: SceneList(scenes) };
             Ok(serde_json::to_writer_pretty(out, &document)?)
+        }),
+        Format::Csv => {
+            et_fs::write_file_atomic_with(path, |out| predictions_csv(out, scenes).map_err(std::io::Error::other))
         }
-        (_, None) => predictions_csv(out, scenes).map_err(std::io::Error::other),
-    })
-    .with_context(|| format!("{}: cannot write", path.display()))
+        Format::Npz => {
+            let bytes = predictions_npz(scenes).with_context(|| path.display().to_string())?;
+            et_fs::write_file_atomic(path, &bytes)
+        }
+    };
+    written.with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// `evaluate`'s input document, serialised straight from the arrays.
