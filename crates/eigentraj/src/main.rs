@@ -67,6 +67,9 @@ impl DataDir {
     }
 }
 
+// MKL's kernels by the CPU's features on any vendor's CPU (et_backbone::runtime).
+et_backbone::mkl_intel_kernels_on_any_cpu!();
+
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Evaluate(args) => evaluate::run(&args),

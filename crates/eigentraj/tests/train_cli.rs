@@ -72,6 +72,9 @@ fn train_reports_every_phase_and_names_its_metric() {
     let total = record["history"][0]["train_loss"].as_f64().expect("loss");
     assert!((sum - total).abs() < 1e-5 * total, "terms {terms} do not add up to {total}");
     assert!(String::from_utf8_lossy(&o.stdout).contains("best validation min-FDE (m)"));
+    // The binary answers MKL's vendor check (et_backbone::runtime), and the record says so.
+    let mkl = &record["invocations"][0]["by"]["mkl_intel_kernels"];
+    assert_eq!(mkl.as_bool(), cfg!(target_arch = "x86_64").then_some(true), "record: {}", record["invocations"]);
 }
 
 #[test]

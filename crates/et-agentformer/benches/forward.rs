@@ -4,6 +4,9 @@
 //! 32 scenes of 1 to 8 agents with `scene_attention` (the `agentformer-et-sceneattn-…` cells).
 #![allow(missing_docs)]
 
+// MKL's kernels as the binaries take them (et_backbone::runtime).
+et_backbone::mkl_intel_kernels_on_any_cpu!();
+
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use et_agentformer::{AgentformerConfig, EtAgentformer};
 use et_backbone::{Backbone, EtInput};

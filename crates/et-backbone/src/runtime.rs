@@ -1,5 +1,5 @@
-//! A libtorch runtime switch that tch does not expose: whether CPU convolutions go through
-//! oneDNN (MKL-DNN).
+//! libtorch runtime choices that tch does not expose: whether CPU convolutions go through oneDNN
+//! (MKL-DNN), and which code path MKL's matrix products take on a CPU that is not Intel's.
 //!
 //! oneDNN builds a primitive for every convolution call, which dominates the tiny convolutions of
 //! the backbones here (SGCN's 4-channel asymmetric convolutions on N × N attention maps).
@@ -7,9 +7,17 @@
 //! zara1 scenes, one training epoch, 1 thread: ET-SGCN 9.3 → 3.6 s, ET-Implicit 1.4 → 0.8 s,
 //! ET-LB-EBM 0.49 → 0.34 s, ET-STGCNN unchanged (`cargo xtask bench epochs` reports both).
 //! Results agree to float rounding, not bit for bit.
+//!
+//! MKL (inside libtorch's x86-64 build) asks `mkl_serv_intel_cpu_true()` before it picks a kernel
+//! and, on any other vendor's CPU, takes its generic path whatever the CPU supports: on an AMD EPYC
+//! with AVX-512, `mkl_blas_def_sgemm_kernel_0_zen` was 67 % of a Euclidean PECNet epoch. The
+//! binaries answer that question themselves ([`mkl_intel_kernels_on_any_cpu!`]), so that MKL
+//! dispatches by the CPU's features as it does on Intel's (`mkl_blas_avx512_sgemm_kernel_0` there):
+//! one training epoch of the Euclidean PECNet on zara1 went from 10.4 and 11.1 s to 7.3 and 7.3 s.
+//! Results agree to float rounding, not bit for bit, with the generic path.
 #![allow(unsafe_code)]
 
-use std::ffi::c_void;
+use std::ffi::{c_int, c_void};
 
 // libtorch 2.13's C++ API (`at::globalContext()`, `at::Context::setUserEnabledMkldnn(bool)`,
 // `at::Context::userEnabledMkldnn() const`), by their Itanium-mangled names: the names encode the
@@ -36,6 +44,62 @@ pub fn set_onednn(enabled: bool) {
 pub fn onednn_enabled() -> bool {
     // SAFETY: as in `set_onednn`; the getter only reads the flag.
     unsafe { user_enabled_mkldnn(global_context()) }
+}
+
+/// The environment variable that, set to `1`, gives MKL its own vendor check back (its generic
+/// kernels on a CPU that is not Intel's), e.g. to compare results with PyTorch on the same host.
+pub const MKL_VENDOR_DISPATCH_VAR: &str = "ET_MKL_VENDOR_DISPATCH";
+
+/// Defines `mkl_serv_intel_cpu_true`, the question MKL asks before it picks its kernels, in the
+/// binary that invokes it (once, at the crate root of a binary linked with libtorch). The
+/// executable's definition takes the place of MKL's own for the whole process, because the dynamic
+/// linker resolves libtorch's call to the executable first. See [`mkl_cpu_answer`].
+#[macro_export]
+macro_rules! mkl_intel_kernels_on_any_cpu {
+    () => {
+        /// MKL's vendor check, answered by [`et_backbone::runtime::mkl_cpu_answer`].
+        #[unsafe(no_mangle)]
+        pub extern "C" fn mkl_serv_intel_cpu_true() -> ::std::ffi::c_int {
+            $crate::runtime::mkl_cpu_answer()
+        }
+    };
+}
+
+/// What [`mkl_intel_kernels_on_any_cpu!`] answers MKL: 1 ("an Intel CPU", so MKL dispatches by the
+/// CPU's features), unless [`MKL_VENDOR_DISPATCH_VAR`] is `1`, when it answers what MKL itself
+/// would (whether the CPU's vendor string is `GenuineIntel`).
+pub fn mkl_cpu_answer() -> c_int {
+    if std::env::var_os(MKL_VENDOR_DISPATCH_VAR).is_some_and(|v| v == "1") {
+        c_int::from(is_genuine_intel())
+    } else {
+        1
+    }
+}
+
+/// Whether the CPU's vendor string (CPUID leaf 0) is `GenuineIntel`.
+pub fn is_genuine_intel() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let leaf = std::arch::x86_64::__cpuid(0);
+        [leaf.ebx, leaf.edx, leaf.ecx].iter().flat_map(|r| r.to_le_bytes()).eq(*b"GenuineIntel")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Whether MKL in this process takes its Intel code path (dispatch by the CPU's features): the
+/// answer of whichever `mkl_serv_intel_cpu_true` the dynamic linker resolves — the binary's
+/// (see [`mkl_intel_kernels_on_any_cpu!`]) or MKL's own. `None` where no MKL is loaded (a libtorch
+/// built without it). Run records carry it, since the two paths round differently.
+pub fn mkl_intel_kernels() -> Option<bool> {
+    // SAFETY: `dlsym` with RTLD_DEFAULT only looks a name up; the name is NUL-terminated.
+    let symbol = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"mkl_serv_intel_cpu_true".as_ptr()) };
+    if symbol.is_null() {
+        return None;
+    }
+    // SAFETY: both definitions (MKL's and the macro's) are `int (void)` C functions.
+    let answer: extern "C" fn() -> c_int = unsafe { std::mem::transmute(symbol) };
+    Some(answer() != 0)
 }
 
 #[cfg(test)]

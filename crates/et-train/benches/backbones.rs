@@ -8,6 +8,9 @@
 //! for STGCNN): `cargo xtask bench epochs` times whole real epochs.
 #![allow(missing_docs)]
 
+// MKL's kernels as the binaries take them (et_backbone::runtime).
+et_backbone::mkl_intel_kernels_on_any_cpu!();
+
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use et_anchors::AnchorParams;
 use et_data::{Scene, Split, collated_batches};

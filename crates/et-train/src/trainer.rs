@@ -549,12 +549,17 @@ fn run_epochs(
     let start_epoch = record.epochs_done;
     let mut best = record.best_val.unwrap_or(f64::INFINITY);
     if start_epoch < config.num_epochs && !config.stops_early(start_epoch, record.best_epoch) {
+        // The two MKL code paths round differently, so each invocation says which one it took.
+        let mkl_intel_kernels = et_backbone::runtime::mkl_intel_kernels();
         let by = match options.provenance.clone() {
             Value::Object(mut by) => {
                 by.insert("onednn".into(), options.onednn.into());
+                by.insert("mkl_intel_kernels".into(), mkl_intel_kernels.into());
                 Value::Object(by)
             }
-            caller => serde_json::json!({"caller": caller, "onednn": options.onednn}),
+            caller => {
+                serde_json::json!({"caller": caller, "onednn": options.onednn, "mkl_intel_kernels": mkl_intel_kernels})
+            }
         };
         record.invocations.push(Invocation { first_epoch: start_epoch, by });
     }

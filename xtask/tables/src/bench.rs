@@ -115,8 +115,9 @@ pub fn run(args: &Args) -> Result<()> {
             rows.push(row);
         }
     }
+    let mkl_intel_kernels = et_backbone::runtime::mkl_intel_kernels();
     let mut md = format!(
-        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {})\n\nProduced by \
+        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {}, {})\n\nProduced by \
          `cargo xtask bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
          in the given regime (Euclidean: the original's own batching and recipe); validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
@@ -126,7 +127,12 @@ pub fn run(args: &Args) -> Result<()> {
         args.dataset,
         space_name(space),
         args.kmeans.name(),
-        if args.onednn { "on" } else { "off" }
+        if args.onednn { "on" } else { "off" },
+        match mkl_intel_kernels {
+            Some(true) => "MKL's Intel-path kernels",
+            Some(false) => "MKL's generic kernels",
+            None => "no MKL",
+        }
     );
     for r in &rows {
         let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
@@ -148,7 +154,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!("{md}");
     let dir = args.out_dir.join("bench");
     let value = json!({"rows": rows, "dataset": args.dataset, "space": space_name(space), "kmeans": args.kmeans, "onednn": args.onednn,
-        "provenance": provenance(elapsed_s(), json!({}))});
+        "mkl_intel_kernels": mkl_intel_kernels, "provenance": provenance(elapsed_s(), json!({}))});
     let mut name = match args.kmeans {
         KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
         other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),

@@ -148,6 +148,10 @@ enum Table {
     Table6(table6::Args),
 }
 
+// MKL's kernels by the CPU's features on any vendor's CPU (et_backbone::runtime).
+#[cfg(feature = "torch")]
+et_backbone::mkl_intel_kernels_on_any_cpu!();
+
 fn main() -> anyhow::Result<()> {
     // Parsed first, so that `--help` and a mistyped command print no provenance warning.
     let cli = Cli::parse();
