@@ -13,8 +13,8 @@
 //! with AVX-512, `mkl_blas_def_sgemm_kernel_0_zen` was 67 % of a Euclidean PECNet epoch. The
 //! binaries answer that question themselves ([`mkl_intel_kernels_on_any_cpu!`]), so that MKL
 //! dispatches by the CPU's features as it does on Intel's (`mkl_blas_avx512_sgemm_kernel_0` there):
-//! one training epoch of the Euclidean PECNet on zara1 went from 10.4 and 11.1 s to 7.3 and 7.3 s.
-//! Results agree to float rounding, not bit for bit, with the generic path.
+//! one training epoch of the Euclidean PECNet on zara1 went from 7.54 and 7.00 s to 5.96 and 6.33 s
+//! (docs/training.md). Results agree to float rounding, not bit for bit, with the generic path.
 #![allow(unsafe_code)]
 
 use std::ffi::{c_int, c_void};
