@@ -81,7 +81,7 @@ pub fn integer_id(value: f64, what: &str) -> Result<i64> {
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
-    et_train::write_file_atomic(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
+    et_fs::write_file_atomic(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// Writes predictions: JSON in `evaluate`'s input schema (so the file can be scored again), CSV

@@ -294,7 +294,7 @@ pub fn run_predict(args: &PredictArgs) -> Result<()> {
     });
     let text = serde_json::to_string_pretty(&value)?;
     match &args.json {
-        Some(out) => Ok(et_train::write_file_atomic(out, text.as_bytes())?),
+        Some(out) => Ok(et_fs::write_file_atomic(out, text.as_bytes())?),
         None => print_stdout(&text),
     }
 }

@@ -78,7 +78,7 @@ pub struct Snapshot<'a> {
 }
 
 /// [`et_fs::write_file_atomic`], with this crate's error.
-pub fn write_file_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+pub(crate) fn write_file_atomic(path: &Path, contents: &[u8]) -> Result<()> {
     et_fs::write_file_atomic(path, contents).map_err(|e| Error::Io { path: e.path, source: e.source })
 }
 

@@ -42,7 +42,7 @@ unsafe extern "C" {}
 pub use agentformer::{
     AgentformerRun, AgentformerStage, EuclideanAgentformer, REDUCED_LABEL, agentformer_label, agentformer_reductions,
 };
-pub use checkpoint::{et_state_from_json, et_state_json, write_file_atomic};
+pub use checkpoint::{et_state_from_json, et_state_json};
 pub use config::{Anchoring, Batching, GaussianOutput, InputSpace, OutputFrame, Space, TrainConfig};
 pub use error::{Error, Result};
 pub use euclidean::{
