@@ -58,6 +58,9 @@ pub const MKL_VENDOR_DISPATCH_VAR: &str = "ET_MKL_VENDOR_DISPATCH";
 macro_rules! mkl_intel_kernels_on_any_cpu {
     () => {
         /// MKL's vendor check, answered by [`et_backbone::runtime::mkl_cpu_answer`].
+        // SAFETY: MKL declares this name as `int mkl_serv_intel_cpu_true(void)`, the signature
+        // defined here; a second definition in the same binary fails to link.
+        #[allow(unsafe_code)]
         #[unsafe(no_mangle)]
         pub extern "C" fn mkl_serv_intel_cpu_true() -> ::std::ffi::c_int {
             $crate::runtime::mkl_cpu_answer()
