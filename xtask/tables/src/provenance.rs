@@ -63,9 +63,17 @@ pub fn command_line() -> String {
     std::env::args().skip(1).fold("cargo xtask".to_string(), |acc, a| acc + " " + &a)
 }
 
+/// The CPU's model name as Linux reports it (`/proc/cpuinfo`), `None` elsewhere.
+fn cpu_model() -> Option<String> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("model name"))?;
+    Some(line.split_once(':')?.1.trim().to_string())
+}
+
 /// Who runs this process: the binary's commit, the checkout's commit where it differs, the
-/// command line, the start date, and the thread counts the libraries use (rayon's pool, as
-/// `RAYON_NUM_THREADS` or the machine sets it; libtorch's intra-op threads).
+/// command line, the start date, the CPU, and the thread counts the libraries use (rayon's pool,
+/// as `RAYON_NUM_THREADS` or the machine sets it; libtorch's intra-op threads) with MKL's code
+/// path (`et_backbone::runtime`: timings and rounding depend on both).
 pub fn invocation() -> Value {
     record_start();
     let start = START.get().expect("recorded");
@@ -77,6 +85,7 @@ pub fn invocation() -> Value {
         "commit": BUILD_COMMIT,
         "command": command_line(),
         "started": start.date,
+        "cpu": cpu_model(),
         "rayon_threads": rayon_threads,
     });
     if start.commit != BUILD_COMMIT {
@@ -85,6 +94,7 @@ pub fn invocation() -> Value {
     #[cfg(feature = "torch")]
     {
         value["torch_threads"] = json!(tch::get_num_threads());
+        value["mkl_intel_kernels"] = json!(et_backbone::runtime::mkl_intel_kernels());
     }
     value
 }
@@ -113,6 +123,17 @@ mod tests {
             "{BUILD_COMMIT}"
         );
         assert_eq!(provenance(1.0, json!({}))["commit"], BUILD_COMMIT);
+    }
+
+    #[test]
+    fn the_machine_is_recorded_with_mkls_code_path() {
+        let value = invocation();
+        if cfg!(target_os = "linux") {
+            assert!(value["cpu"].as_str().is_some_and(|m| !m.is_empty()), "{value}");
+        }
+        // main.rs answers MKL's vendor check, so on x86-64 MKL dispatches by the CPU's features.
+        #[cfg(feature = "torch")]
+        assert_eq!(value["mkl_intel_kernels"].as_bool(), cfg!(target_arch = "x86_64").then_some(true), "{value}");
     }
 
     #[test]
