@@ -154,7 +154,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!("{md}");
     let dir = args.out_dir.join("bench");
     let value = json!({"rows": rows, "dataset": args.dataset, "space": space_name(space), "kmeans": args.kmeans, "onednn": args.onednn,
-        "mkl_intel_kernels": mkl_intel_kernels, "provenance": provenance(elapsed_s(), json!({}))});
+        "provenance": provenance(elapsed_s(), json!({}))});
     let mut name = match args.kmeans {
         KMeansAlgorithm::Linfa => format!("epochs-{}", args.dataset),
         other => format!("epochs-{}-kmeans-{}", args.dataset, other.name()),
