@@ -257,34 +257,60 @@ impl AgentAwareAttention {
     /// Agent-aware attention of every query of `heads` on every key not marked in `hidden`:
     /// the output before `out_proj`, and the attention weights (after dropout).
     ///
+    /// Keys of batch 1 serve every query batch without being expanded to it: the `r = B / B_k`
+    /// query batches that share a batch of keys become the rows of one product per head (the
+    /// logits live as `(B_k, H, r, Lq, Lk)`), where a broadcasting `matmul` would copy the keys
+    /// and values `r` times in every call. Dropout draws its mask in the `(B, H, Lq, Lk)` order
+    /// all the same, so the draws do not depend on the layout.
+    ///
     /// # Shapes
     /// `heads`: queries `(B, H, Tq·N, d)`, keys and values `(B or 1, H, Tk·N, d)`, `hidden`
     /// broadcasting to `(B, H, Tq·N, Tk·N)` → `(B, H, Tq·N, d)`, `(B, H, Tq·N, Tk·N)`.
     fn attend(&self, heads: &Heads, agents: i64, hidden: Option<&Tensor>, train: bool) -> (Tensor, Tensor) {
         let size = heads.q.size();
         let (b, h, lq, head_dim, lk) = (size[0], size[1], size[2], size[3], heads.k.size()[2]);
-        let (tq, tk) = (lq / agents, lk / agents);
-        let others = heads.q.matmul(&heads.k.transpose(2, 3)); // (B, H, Lq, Lk)
-        // (B, H, T·N, d) → (B, H, N, T, d): each agent's own tokens.
-        let per_agent =
-            |t: &Tensor, steps: i64| t.view([t.size()[0], h, steps, agents, head_dim]).permute([0, 1, 3, 2, 4]);
-        let own = per_agent(&heads.q_self, tq).matmul(&per_agent(&heads.k_self, tk).transpose(3, 4)); // (B, H, N, Tq, Tk)
+        let (bk, tq, tk) = (heads.k.size()[0], lq / agents, lk / agents);
+        let r = b / bk;
+        // (B, H, Lq, d) → (B_k, H, r·Lq, d); a view when r = 1.
+        let rows = heads.q.view([bk, r, h, lq, head_dim]).transpose(1, 2).reshape([bk, h, r * lq, head_dim]);
+        let others = rows.matmul(&heads.k.transpose(2, 3)); // (B_k, H, r·Lq, Lk)
+        // Each agent's own tokens: q_self (B, H, Tq·N, d) → (B_k, H, N, r·Tq, d), k_self → (B_k, H, N, Tk, d).
+        let own_rows = heads.q_self.view([bk, r, h, tq, agents, head_dim]).permute([0, 2, 4, 1, 3, 5]).reshape([
+            bk,
+            h,
+            agents,
+            r * tq,
+            head_dim,
+        ]);
+        let own_keys = heads.k_self.view([bk, h, tk, agents, head_dim]).permute([0, 1, 3, 2, 4]);
+        let own = own_rows.matmul(&own_keys.transpose(3, 4)).view([bk, h, agents, r, tq, tk]);
         // M selects the same-agent pairs: the diagonal of the two agent axes. Written in place,
         // so no logits-sized copy is made in the forward pass.
-        let logits = others.view([b, h, tq, agents, tk, agents]);
-        logits.diagonal(0, 3, 5).copy_(&own.permute([0, 1, 3, 4, 2]));
-        let logits = logits.view([b, h, lq, lk]);
+        let logits = others.view(&[bk, h, r, tq, agents, tk, agents][..]);
+        logits.diagonal(0, 4, 6).copy_(&own.permute([0, 1, 3, 4, 5, 2]));
+        let logits = logits.view([bk, h, r, lq, lk]);
         // Every scene has a real agent at step 0, so no query loses all its keys (no 0/0 in
         // the softmax).
         let logits = match hidden {
-            Some(hidden) => logits.masked_fill(hidden, f64::NEG_INFINITY),
+            Some(hidden) => {
+                let s = hidden.size();
+                let hidden = if s[0] == 1 {
+                    hidden.unsqueeze(2)
+                } else {
+                    hidden.view([bk, r, s[1], s[2], s[3]]).transpose(1, 2)
+                };
+                logits.masked_fill(&hidden, f64::NEG_INFINITY)
+            }
             None => logits,
         };
         let probs = logits.softmax(-1, Kind::Float);
-        let (weights, scale) = drop_unscaled(&probs, self.dropout, train);
-        // Dropout's 1/(1 − p) applied to the (B, H, Lq, d) output instead of the weights.
-        let out = weights.matmul(&heads.v);
-        (if scale == 1.0 { out } else { out * scale }, weights)
+        // The mask in the (B_k, r, H, …) order, i.e. (B, H, …); the product keeps probs' layout.
+        let (weights, scale) = drop_unscaled(&probs.transpose(1, 2), self.dropout, train);
+        let out = weights.transpose(1, 2).reshape([bk, h, r * lq, lk]).matmul(&heads.v); // (B_k, H, r·Lq, d)
+        let out = out.view([bk, h, r, lq, head_dim]).transpose(1, 2).reshape([b, h, lq, head_dim]);
+        // Dropout's 1/(1 − p) applied to the (B, H, Lq, d) output instead of the weights. B_k = 1
+        // whenever r > 1, so the weights' reshape is a view.
+        (if scale == 1.0 { out } else { out * scale }, weights.reshape([b, h, lq, lk]))
     }
 }
 
@@ -549,5 +575,47 @@ mod tests {
         assert!(causal.equal(&mask.logical_or(&later)));
         assert!(grid.causal[0].equal(&causal_mask(steps, 1, Device::Cpu)), "unpadded: only the later steps");
         assert!(ScenePacking::new(&[0, 4, 0], Device::Cpu).is_none(), "one scene needs no packing");
+    }
+
+    /// Keys of batch 1 against the same keys copied to the queries' batch (the layout a
+    /// broadcasting product would make): the same outputs, the same dropout draws, the same
+    /// gradients, with and without hidden keys.
+    #[test]
+    fn keys_of_batch_one_serve_every_query_batch_as_copies_of_them_would() {
+        let _generator = crate::GENERATOR_LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        tch::manual_seed(3);
+        let (batch, agents, dim) = (3, 5, 16);
+        let vars = nn::VarStore::new(Device::Cpu);
+        let attention = AgentAwareAttention::new(vars.root(), dim, 4, 0.25);
+        let query = Tensor::randn([batch, 2 * agents, dim], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let memory = Tensor::randn([1, 4 * agents, dim], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let heads_on = |memory: &Tensor| {
+            let keys = attention.keys(memory);
+            let (q, q_self) = attention.queries(&query);
+            Heads { q, k: keys.k, v: keys.v, q_self, k_self: keys.k_self }
+        };
+        // Each query batch hides other keys of the later steps; no query loses step 0.
+        let hidden = Tensor::rand([batch, 1, 2 * agents, 4 * agents], (Kind::Float, Device::Cpu))
+            .gt(0.6)
+            .logical_and(&Tensor::arange(4 * agents, (Kind::Int64, Device::Cpu)).ge(agents).view([1, 1, 1, -1]));
+        for (train, hidden) in [(false, None), (true, None), (false, Some(&hidden)), (true, Some(&hidden))] {
+            let run = |memory: &Tensor| {
+                tch::manual_seed(11);
+                let (out, weights) = attention.attend(&heads_on(memory), agents, hidden, train);
+                let grads = Tensor::run_backward(&[out.square().sum(Kind::Float)], &[&query, memory], false, false);
+                (out, weights, grads)
+            };
+            let (shared, shared_weights, shared_grads) = run(&memory);
+            let copied = memory.expand([batch, 4 * agents, dim], false).contiguous();
+            let (copies, copies_weights, copies_grads) = run(&copied);
+            let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+            assert_eq!(shared.size(), [batch, 4, 2 * agents, dim / 4]);
+            assert!(gap(&shared, &copies) < 1e-6, "outputs, train {train}, hidden {}", hidden.is_some());
+            assert!(gap(&shared_weights, &copies_weights) < 1e-6, "weights, train {train}");
+            assert!(shared_weights.eq(0.0).equal(&copies_weights.eq(0.0)), "the same keys dropped or hidden");
+            assert!(gap(&shared_grads[0], &copies_grads[0]) < 1e-5, "query gradients, train {train}");
+            // The copies' gradients are the shared memory's, once per query batch.
+            assert!(gap(&shared_grads[1], &copies_grads[1].sum_dim_intlist(0, true, Kind::Float)) < 1e-5);
+        }
     }
 }

@@ -55,6 +55,7 @@ mod tests {
     fn drops_a_fraction_p_scales_the_rest_and_follows_the_global_seed() {
         let (p, n) = (0.1, 1_000_000);
         let x = Tensor::ones([n], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+        let _generator = crate::GENERATOR_LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         tch::manual_seed(7);
         let y = dropout(&x, p, true);
         let dropped = y.eq(0.0).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);

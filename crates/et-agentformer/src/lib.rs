@@ -65,6 +65,11 @@ mod dropout;
 pub mod euclidean;
 mod transformer;
 
+/// Held by the unit tests that seed libtorch's global generator and then draw from it, so that
+/// concurrent tests do not take each other's draws.
+#[cfg(test)]
+static GENERATOR_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 use et_backbone::{Backbone, EtInput};
 use tch::{Tensor, nn};
 
