@@ -75,6 +75,8 @@ fn train_reports_every_phase_and_names_its_metric() {
     // The binary answers MKL's vendor check (et_backbone::runtime), and the record says so.
     let mkl = &record["invocations"][0]["by"]["mkl_intel_kernels"];
     assert_eq!(mkl.as_bool(), cfg!(target_arch = "x86_64").then_some(true), "record: {}", record["invocations"]);
+    let extensions = &record["invocations"][0]["by"]["vector_extensions"];
+    assert_eq!(extensions.as_str(), et_backbone::runtime::vector_extensions(), "record: {}", record["invocations"]);
 }
 
 #[test]

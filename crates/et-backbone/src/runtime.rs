@@ -105,10 +105,45 @@ pub fn mkl_intel_kernels() -> Option<bool> {
     Some(answer() != 0)
 }
 
+/// The widest vector extension this x86-64 CPU has among those MKL's Intel path picks kernels
+/// for (`"avx512"`, `"avx2"`, else `"sse"`); `None` on other architectures. Hosts with the same
+/// model name can differ here (two "AMD EPYC" hosts of this project did: AVX-512 and AVX2 only),
+/// and timings and rounding follow it, so run records carry it beside [`mkl_intel_kernels`].
+pub fn vector_extensions() -> Option<&'static str> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        Some(if std::arch::is_x86_feature_detected!("avx512f") {
+            "avx512"
+        } else if std::arch::is_x86_feature_detected!("avx2") {
+            "avx2"
+        } else {
+            "sse"
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::{Kind, Tensor};
+
+    /// The CPU's own account (Linux's flags line) against the detection.
+    #[test]
+    fn the_vector_extensions_are_those_linux_reports() {
+        let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else { return };
+        let Some(flags) = info.lines().find(|l| l.starts_with("flags")) else { return };
+        let has = |flag: &str| flags.split_whitespace().any(|f| f == flag);
+        let expected = if has("avx512f") {
+            "avx512"
+        } else if has("avx2") {
+            "avx2"
+        } else {
+            "sse"
+        };
+        assert_eq!(vector_extensions(), cfg!(target_arch = "x86_64").then_some(expected));
+    }
 
     #[test]
     fn the_switch_holds_and_both_kernels_agree() {

@@ -549,16 +549,21 @@ fn run_epochs(
     let start_epoch = record.epochs_done;
     let mut best = record.best_val.unwrap_or(f64::INFINITY);
     if start_epoch < config.num_epochs && !config.stops_early(start_epoch, record.best_epoch) {
-        // The two MKL code paths round differently, so each invocation says which one it took.
-        let mkl_intel_kernels = et_backbone::runtime::mkl_intel_kernels();
-        let by = match options.provenance.clone() {
-            Value::Object(mut by) => {
-                by.insert("onednn".into(), options.onednn.into());
-                by.insert("mkl_intel_kernels".into(), mkl_intel_kernels.into());
+        // MKL's code paths (and the vector extensions they use) round differently, so each
+        // invocation says which one it took.
+        let kernels = serde_json::json!({
+            "onednn": options.onednn,
+            "mkl_intel_kernels": et_backbone::runtime::mkl_intel_kernels(),
+            "vector_extensions": et_backbone::runtime::vector_extensions(),
+        });
+        let by = match (options.provenance.clone(), kernels) {
+            (Value::Object(mut by), Value::Object(kernels)) => {
+                by.extend(kernels);
                 Value::Object(by)
             }
-            caller => {
-                serde_json::json!({"caller": caller, "onednn": options.onednn, "mkl_intel_kernels": mkl_intel_kernels})
+            (caller, mut kernels) => {
+                kernels["caller"] = caller;
+                kernels
             }
         };
         record.invocations.push(Invocation { first_epoch: start_epoch, by });

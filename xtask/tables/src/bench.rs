@@ -117,7 +117,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let mkl_intel_kernels = et_backbone::runtime::mkl_intel_kernels();
     let mut md = format!(
-        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {}, {})\n\nProduced by \
+        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {}, {}, {})\n\nProduced by \
          `cargo xtask bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
          in the given regime (Euclidean: the original's own batching and recipe); validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
@@ -132,6 +132,12 @@ pub fn run(args: &Args) -> Result<()> {
             Some(true) => "MKL's Intel-path kernels",
             Some(false) => "MKL's generic kernels",
             None => "no MKL",
+        },
+        match et_backbone::runtime::vector_extensions() {
+            Some("avx512") => "AVX-512",
+            Some("avx2") => "AVX2",
+            Some(_) => "SSE only",
+            None => "not x86-64",
         }
     );
     for r in &rows {

@@ -73,7 +73,8 @@ fn cpu_model() -> Option<String> {
 /// Who runs this process: the binary's commit, the checkout's commit where it differs, the
 /// command line, the start date, the CPU, and the thread counts the libraries use (rayon's pool,
 /// as `RAYON_NUM_THREADS` or the machine sets it; libtorch's intra-op threads) with MKL's code
-/// path (`et_backbone::runtime`: timings and rounding depend on both).
+/// path and the CPU's vector extensions (`et_backbone::runtime`: timings and rounding depend on
+/// all three).
 pub fn invocation() -> Value {
     record_start();
     let start = START.get().expect("recorded");
@@ -95,6 +96,7 @@ pub fn invocation() -> Value {
     {
         value["torch_threads"] = json!(tch::get_num_threads());
         value["mkl_intel_kernels"] = json!(et_backbone::runtime::mkl_intel_kernels());
+        value["vector_extensions"] = json!(et_backbone::runtime::vector_extensions());
     }
     value
 }
@@ -134,6 +136,8 @@ mod tests {
         // main.rs answers MKL's vendor check, so on x86-64 MKL dispatches by the CPU's features.
         #[cfg(feature = "torch")]
         assert_eq!(value["mkl_intel_kernels"].as_bool(), cfg!(target_arch = "x86_64").then_some(true), "{value}");
+        #[cfg(feature = "torch")]
+        assert_eq!(value["vector_extensions"].as_str(), et_backbone::runtime::vector_extensions(), "{value}");
     }
 
     #[test]
