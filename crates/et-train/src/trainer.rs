@@ -940,9 +940,12 @@ pub struct Trained {
     _vars: VarStore,
 }
 
-/// Loads a snapshot.
+/// Loads a snapshot, and sets the process up to test it as it was trained: one libtorch
+/// intra-op thread (reductions split by thread count round differently, so a test on the
+/// machine's default could miss the metrics its cell recorded) and native convolution kernels
+/// (see `RunOptions::onednn`).
 pub fn load_trained(dir: &Path, device: Device) -> Result<Trained> {
-    // Tested as trained by default: native convolution kernels (see `RunOptions::onednn`).
+    tch::set_num_threads(1);
     et_backbone::runtime::set_onednn(false);
     let dir = checkpoint::existing(dir).ok_or_else(|| Error::Checkpoint {
         path: dir.join("state.json"),

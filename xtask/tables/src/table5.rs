@@ -126,9 +126,8 @@ impl AblationArgs {
     }
 
     /// A cell's selected checkpoint (`run/best`, or `run/latest` with `--snapshot latest`), on
-    /// one thread as the cells train.
+    /// one thread as the cells train (`load_trained`).
     pub fn load(&self, cell: &Cell) -> Result<Trained> {
-        tch::set_num_threads(1);
         let dir = self.out_dir.join("cells").join(cell.name()).join("run").join(&self.snapshot);
         load_trained(&dir, et_train::device(&self.device)?).with_context(|| cell.name())
     }

@@ -80,7 +80,6 @@ fn legend_height(cols: usize) -> u32 {
 
 /// Writes `<out>/<name>.png` and `.svg`.
 pub fn run(args: &Args) -> Result<()> {
-    tch::set_num_threads(1);
     let trained = et_train::load_trained(&args.checkpoint, tch::Device::Cpu)
         .with_context(|| format!("loading the checkpoint {}", args.checkpoint.display()))?;
     let mut config = trained.config.clone();
