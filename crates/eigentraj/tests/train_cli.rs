@@ -77,6 +77,12 @@ fn train_reports_every_phase_and_names_its_metric() {
     assert_eq!(mkl.as_bool(), cfg!(target_arch = "x86_64").then_some(true), "record: {}", record["invocations"]);
     let extensions = &record["invocations"][0]["by"]["vector_extensions"];
     assert_eq!(extensions.as_str(), et_backbone::runtime::vector_extensions(), "record: {}", record["invocations"]);
+    let kept = &record["invocations"][0]["by"]["keeps_freed_memory"];
+    // The child inherits this environment: glibc's defaults stay where it asks for them.
+    let glibc = cfg!(all(target_os = "linux", target_env = "gnu"));
+    let defaults = std::env::var_os(et_backbone::runtime::MALLOC_DEFAULTS_VAR).is_some_and(|v| v == "1")
+        || std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc."));
+    assert_eq!(kept.as_bool(), glibc.then_some(!defaults), "record: {}", record["invocations"]);
 }
 
 #[test]

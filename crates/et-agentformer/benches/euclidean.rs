@@ -34,6 +34,7 @@ fn scene(agents: usize) -> Sample {
 
 fn euclidean(c: &mut Criterion) {
     tch::set_num_threads(1);
+    et_backbone::runtime::keep_freed_memory(); // as the trainer runs
     tch::manual_seed(0);
     let mut config = EuclideanConfig::for_dataset("zara1").expect("zara1");
     config.vae.sample_k = 5;

@@ -15,6 +15,7 @@ use tch::{Device, Kind, Tensor};
 
 fn agentformer(c: &mut Criterion) {
     tch::set_num_threads(1);
+    et_backbone::runtime::keep_freed_memory(); // as the trainer runs
     tch::manual_seed(0);
     let vars = VarStore::new(Device::Cpu);
     let model = EtAgentformer::new(&vars.root(), 6, 20, &AgentformerConfig::default());

@@ -15,6 +15,14 @@
 //! dispatches by the CPU's features as it does on Intel's (`mkl_blas_avx512_sgemm_kernel_0` there):
 //! one training epoch of the Euclidean PECNet on zara1 went from 7.54 and 7.00 s to 5.96 and 6.33 s
 //! (docs/training.md). Results agree to float rounding, not bit for bit, with the generic path.
+//!
+//! glibc's malloc hands every block above its mmap threshold (at most 32 MiB) back to the kernel
+//! when it is freed, so a tensor that size costs a fresh `mmap` and a page fault with zeroing per
+//! 4 KiB page each time it is allocated again: ET-AgentFormer's attention logits over a batch of
+//! 128 pedestrians are 33.5 MB, made and freed several times per step. [`keep_freed_memory`] keeps
+//! freed memory in the process for the next tensors: one ET-AgentFormer training step (N = 128)
+//! went from 1.51 and 1.58 s to 0.96 and 0.91 s on a loaded 2-core host (docs/training.md), with
+//! bit-identical weights after a 2-epoch run.
 #![allow(unsafe_code)]
 
 use std::ffi::{c_int, c_void};
@@ -124,10 +132,58 @@ pub fn vector_extensions() -> Option<&'static str> {
     None
 }
 
+/// The environment variable that, set to `1`, leaves glibc's malloc at its defaults (freed large
+/// blocks go back to the kernel) where [`keep_freed_memory`] would change them.
+pub const MALLOC_DEFAULTS_VAR: &str = "ET_MALLOC_DEFAULTS";
+
+/// Makes glibc's malloc keep the memory the process frees for its next allocations: no `mmap`
+/// per large block (`M_MMAP_MAX` 0) and no trimming of the heap below 2 GiB of free space at its
+/// top (`M_TRIM_THRESHOLD`). The process's resident memory then stays at its peak instead of
+/// following its current use. For the whole process; the trainer calls it before it trains.
+///
+/// Returns whether the setting holds: `None` without glibc, `Some(false)` when
+/// [`MALLOC_DEFAULTS_VAR`] is `1` or `GLIBC_TUNABLES` already sets a malloc tunable (the user's
+/// choice stands) or glibc refused.
+pub fn keep_freed_memory() -> Option<bool> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let defaults = std::env::var_os(MALLOC_DEFAULTS_VAR).is_some_and(|v| v == "1");
+        let tuned = std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc."));
+        if defaults || tuned {
+            return Some(false);
+        }
+        // SAFETY: mallopt only sets malloc's parameters, under malloc's own lock.
+        let set = |parameter, value| unsafe { libc::mallopt(parameter, value) } == 1;
+        Some(set(libc::M_MMAP_MAX, 0) && set(libc::M_TRIM_THRESHOLD, c_int::MAX))
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::{Kind, Tensor};
+
+    /// A 40 MiB tensor, above the largest mmap threshold glibc allows (32 MiB), comes from the
+    /// heap. (Below 64 MiB: a test thread's arena maps larger blocks whatever the setting, the
+    /// main thread's, where the trainer runs, does not.)
+    #[test]
+    fn large_tensors_are_not_mapped_afresh_once_freed_memory_is_kept() {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        {
+            if std::env::var_os(MALLOC_DEFAULTS_VAR).is_some() || std::env::var_os("GLIBC_TUNABLES").is_some() {
+                return;
+            }
+            assert_eq!(keep_freed_memory(), Some(true));
+            // SAFETY: mallinfo2 only reads malloc's statistics.
+            let mapped = || unsafe { libc::mallinfo2() }.hblkhd;
+            let before = mapped();
+            let tensor = Tensor::ones([10 << 20], (Kind::Float, tch::Device::Cpu));
+            assert_eq!(mapped(), before, "the 40 MiB tensor was mapped on its own");
+            drop(tensor);
+        }
+    }
 
     /// The CPU's own account (Linux's flags line) against the detection.
     #[test]

@@ -26,6 +26,7 @@ const SCENES: usize = 256;
 
 fn backbones(c: &mut Criterion) {
     tch::set_num_threads(1);
+    et_backbone::runtime::keep_freed_memory(); // as the trainer runs
     let train = load_split(&TrainConfig::default(), Split::Train, Some(SCENES)).expect("eth loads");
     let (obs, fut) = et_data::stack_splits(&[&train]);
     let static_dist = TrainConfig::default().static_dist();

@@ -550,11 +550,13 @@ fn run_epochs(
     let mut best = record.best_val.unwrap_or(f64::INFINITY);
     if start_epoch < config.num_epochs && !config.stops_early(start_epoch, record.best_epoch) {
         // MKL's code paths (and the vector extensions they use) round differently, so each
-        // invocation says which one it took.
+        // invocation says which one it took; the allocator's setting, made here for the epochs,
+        // changes their speed only.
         let kernels = serde_json::json!({
             "onednn": options.onednn,
             "mkl_intel_kernels": et_backbone::runtime::mkl_intel_kernels(),
             "vector_extensions": et_backbone::runtime::vector_extensions(),
+            "keeps_freed_memory": et_backbone::runtime::keep_freed_memory(),
         });
         let by = match (options.provenance.clone(), kernels) {
             (Value::Object(mut by), Value::Object(kernels)) => {

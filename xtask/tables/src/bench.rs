@@ -117,7 +117,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let mkl_intel_kernels = et_backbone::runtime::mkl_intel_kernels();
     let mut md = format!(
-        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {}, {}, {})\n\nProduced by \
+        "# One real epoch per backbone ({}, {} space, every training scene, 1 thread, {} k-means, oneDNN {}, {}, {}, {})\n\nProduced by \
          `cargo xtask bench epochs`. init = ET descriptor fit and k-means anchors on train+val; epoch = one training epoch \
          in the given regime (Euclidean: the original's own batching and recipe); validation = one pass over the val split; wall = the whole `train` call \
          (data loading, init, preparation, epoch, validation, checkpoints). Load averages (1, 5, 15 min) \
@@ -138,6 +138,11 @@ pub fn run(args: &Args) -> Result<()> {
             Some("avx2") => "AVX2",
             Some(_) => "SSE only",
             None => "not x86-64",
+        },
+        match et_backbone::runtime::keep_freed_memory() {
+            Some(true) => "freed memory kept by malloc",
+            Some(false) => "glibc malloc's defaults",
+            None => "the platform's malloc",
         }
     );
     for r in &rows {
