@@ -240,6 +240,19 @@ pub trait EuclideanModel {
     fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
         forecast_gaussian_displacements(self, scene, samples)
     }
+
+    /// The forward passes of a test, as indices into its scenes (`peds[i]` pedestrians in scene
+    /// `i`), in order: each scene alone (the default), or batched as the model's authors test it
+    /// where that changes what the model computes (PECNet).
+    fn test_batches(&self, peds: &[usize]) -> Vec<Vec<usize>> {
+        (0..peds.len()).map(|i| vec![i]).collect()
+    }
+
+    /// [`forecast`](Self::forecast) for the scenes of one of [`test_batches`](Self::test_batches),
+    /// one forecast per scene, drawing in one pass; the default forecasts each scene alone.
+    fn forecast_batch(&self, scenes: &[&EuclideanScene], samples: i64) -> Result<Vec<Forecast>> {
+        scenes.iter().map(|scene| self.forecast(scene, samples)).collect()
+    }
 }
 
 /// [`EuclideanModel::forecast`]'s default, for a model that overrides it for another head.
@@ -297,8 +310,15 @@ const PECNET_PROTOCOL: &str = "PECNet protocol, what Table 2's PECNet† reports
 /// The fixed PECNet (§3.5): batches of whole shuffled scenes of at least `batch_size` pedestrians
 /// (the last, shorter one kept), each time-reversed with probability ½, one Adam step on
 /// RCL + KLD + ADL; validation is the §3.4 protocol ADE over batches of at least
-/// [`PECNET_VAL_PEDS`] pedestrians with `num_samples` destinations; at test, one trajectory per
-/// sampled destination (one `predict` each) and the §3.4 protocol beside them.
+/// [`PECNET_VAL_PEDS`] pedestrians with `num_samples` destinations; the test takes the same
+/// batches of its scenes in order, with one trajectory per sampled destination (one `predict`
+/// each) and the §3.4 protocol beside them.
+///
+/// The test batches matter: the pooling takes the softmax over the whole batch before the
+/// same-scene mask (§3.1), and with this model's large logits the softmax underflows to 0 on
+/// every entry of a row's own scene whenever another scene holds the row's maximum, so a
+/// pedestrian in a batch often pools nothing, while alone in its scene it always pools its
+/// scene's best match. Training and validation see the former, so the test must too.
 impl EuclideanModel for EuclideanPecnet {
     fn name(&self) -> &'static str {
         "pecnet"
@@ -339,24 +359,50 @@ impl EuclideanModel for EuclideanPecnet {
     }
 
     fn forecast(&self, scene: &EuclideanScene, samples: i64) -> Result<Forecast> {
-        let n = scene.num_peds() as i64;
-        let input = pecnet(self.input(&scene.obs, scene.fut.as_ref(), &[n]))?;
-        let z = Tensor::randn([samples, n, self.zdim()], (Kind::Float, scene.obs.device()));
+        let mut forecasts = self.forecast_batch(&[scene], samples)?;
+        Ok(forecasts.remove(0))
+    }
+
+    fn test_batches(&self, peds: &[usize]) -> Vec<Vec<usize>> {
+        let in_order: Vec<usize> = (0..peds.len()).collect();
+        collated_batches(peds, &in_order, PECNET_VAL_PEDS, true)
+    }
+
+    /// The scenes as one batch (block-diagonal mask), S destinations per pedestrian from
+    /// libtorch's generator, split back into one forecast per scene; the protocol where every
+    /// scene has its future.
+    fn forecast_batch(&self, scenes: &[&EuclideanScene], samples: i64) -> Result<Vec<Forecast>> {
+        let sizes: Vec<i64> = scenes.iter().map(|s| s.num_peds() as i64).collect();
+        let observed: Vec<&Tensor> = scenes.iter().map(|s| &s.obs).collect();
+        let futures: Option<Vec<&Tensor>> = scenes.iter().map(|s| s.fut.as_ref()).collect();
+        let (obs, fut) = (Tensor::cat(&observed, 0), futures.map(|f| Tensor::cat(&f, 0)));
+        let input = pecnet(self.input(&obs, fut.as_ref(), &sizes))?;
+        let z = Tensor::randn([samples, input.num_peds(), self.zdim()], (Kind::Float, obs.device()));
         let destinations = pecnet(self.destinations(&input, &z))?;
-        let futures = self.to_world(&input, &pecnet(self.trajectories(&input, &destinations))?);
-        let protocol = match &scene.fut {
+        let paths = self.to_world(&input, &pecnet(self.trajectories(&input, &destinations))?);
+        let errors = match fut {
             Some(_) => {
                 let errors = pecnet(self.protocol(&input, &destinations))?;
                 let values = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double)).map_err(Error::Torch);
-                Some(ProtocolMetrics {
-                    protocol: PECNET_PROTOCOL,
-                    ade: values(&errors.ade)?,
-                    fde: values(&errors.fde)?,
-                })
+                Some((values(&errors.ade)?, values(&errors.fde)?))
             }
             None => None,
         };
-        Ok(Forecast { futures, protocol })
+        let mut start = 0;
+        Ok(sizes
+            .iter()
+            .map(|&n| {
+                let range = start as usize..(start + n) as usize;
+                let protocol = errors.as_ref().map(|(ade, fde)| ProtocolMetrics {
+                    protocol: PECNET_PROTOCOL,
+                    ade: ade[range.clone()].to_vec(),
+                    fde: fde[range].to_vec(),
+                });
+                let futures = paths.narrow(1, start, n);
+                start += n;
+                Forecast { futures, protocol }
+            })
+            .collect())
     }
 }
 

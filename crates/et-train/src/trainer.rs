@@ -1053,18 +1053,35 @@ impl Trained {
         sampling_seed: u64,
         noise: Option<ObsNoise>,
     ) -> Result<Vec<ScenePrediction>> {
+        // The perturbed observations, scene by scene from the noise's own generator.
         let mut rng = noise.map(|n| n.generator());
+        let mut noisy: Vec<Option<ndarray::Array3<f64>>> = test
+            .scenes
+            .iter()
+            .map(|scene| match (&noise, rng.as_mut()) {
+                (Some(noise), Some(rng)) => Some(noise.perturb(&scene.obs, rng)),
+                _ => None,
+            })
+            .collect();
+        let batches = match &self.model {
+            TrainedModel::Euclidean(model) => {
+                model.test_batches(&test.scenes.iter().map(|s| s.obs.shape()[0]).collect::<Vec<_>>())
+            }
+            TrainedModel::Et(_) => (0..test.scenes.len()).map(|i| vec![i]).collect(),
+        };
         seeded(sampling_seed as i64, || {
-            test.scenes
-                .iter()
-                .map(|scene| {
-                    let noisy_obs = match (&noise, rng.as_mut()) {
-                        (Some(noise), Some(rng)) => Some(noise.perturb(&scene.obs, rng)),
-                        _ => None,
-                    };
-                    let input = noisy_obs.as_ref().unwrap_or(&scene.obs);
-                    let (pred, protocol) = self.forecast(input.view(), Some(scene.fut.view()))?;
-                    Ok(ScenePrediction {
+            let mut predictions = Vec::with_capacity(test.scenes.len());
+            for batch in batches {
+                let inputs: Vec<_> = batch
+                    .iter()
+                    .map(|&i| {
+                        (noisy[i].as_ref().unwrap_or(&test.scenes[i].obs).view(), Some(test.scenes[i].fut.view()))
+                    })
+                    .collect();
+                let forecasts = self.forecast_batch(&inputs)?;
+                for (&i, (pred, protocol)) in batch.iter().zip(forecasts) {
+                    let scene = &test.scenes[i];
+                    predictions.push(ScenePrediction {
                         pred,
                         protocol,
                         file: test.files[scene.source].clone(),
@@ -1073,11 +1090,12 @@ impl Trained {
                         obs: scene.obs.clone(),
                         fut: scene.fut.clone(),
                         nonlinear: scene.nonlinear.clone(),
-                        noisy_obs,
+                        noisy_obs: noisy[i].take(),
                         collision_distance: COLLISION_DISTANCE * self.config.model_scale(),
-                    })
-                })
-                .collect()
+                    });
+                }
+            }
+            Ok(predictions)
         })
     }
 
@@ -1100,39 +1118,73 @@ impl Trained {
         obs: ndarray::ArrayView3<f64>,
         fut: Option<ndarray::ArrayView3<f64>>,
     ) -> Result<(ndarray::Array4<f64>, Option<ProtocolMetrics>)> {
+        Ok(self.forecast_batch(&[(obs, fut)])?.remove(0))
+    }
+
+    /// [`forecast`](Self::forecast) for the scenes of one test batch
+    /// ([`EuclideanModel::test_batches`]), one result per scene; the ET model takes each alone.
+    ///
+    /// # Shapes
+    /// each `obs`: `(N, T_obs, 2)`, `fut`: `(N, T_pred, 2)` → `(S, N, T_pred, 2)`.
+    #[allow(clippy::type_complexity)]
+    fn forecast_batch(
+        &self,
+        inputs: &[(ndarray::ArrayView3<f64>, Option<ndarray::ArrayView3<f64>>)],
+    ) -> Result<Vec<(ndarray::Array4<f64>, Option<ProtocolMetrics>)>> {
         let scale = self.config.model_scale();
-        let (obs, fut) = (obs.mapv(|v| v / scale), fut.map(|f| f.mapv(|v| v / scale)));
-        let (obs, fut) = (obs.view(), fut.as_ref().map(|f| f.view()));
-        let n = obs.shape()[0] as i64;
-        let (futures, protocol) = match &self.model {
-            TrainedModel::Et(model) => {
-                let batch = model.prepare(obs, None, vec![n])?;
-                (tch::no_grad(|| model.forward(&batch, false))?.futures, None)
-            }
+        let scaled: Vec<_> =
+            inputs.iter().map(|(obs, fut)| (obs.mapv(|v| v / scale), fut.map(|f| f.mapv(|v| v / scale)))).collect();
+        let forecasts: Vec<(Tensor, Option<ProtocolMetrics>)> = match &self.model {
+            TrainedModel::Et(model) => scaled
+                .iter()
+                .map(|(obs, _)| {
+                    let batch = model.prepare(obs.view(), None, vec![obs.shape()[0] as i64])?;
+                    Ok((tch::no_grad(|| model.forward(&batch, false))?.futures, None))
+                })
+                .collect::<Result<_>>()?,
             TrainedModel::Euclidean(model) => {
-                let scene = EuclideanScene::of_positions(obs, fut, model.as_ref(), self._vars.device())?;
-                let forecast = tch::no_grad(|| model.forecast(&scene, self.config.num_samples as i64))?;
-                (forecast.futures, forecast.protocol)
+                let scenes = scaled
+                    .iter()
+                    .map(|(obs, fut)| {
+                        EuclideanScene::of_positions(
+                            obs.view(),
+                            fut.as_ref().map(|f| f.view()),
+                            model.as_ref(),
+                            self._vars.device(),
+                        )
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                let scenes: Vec<&EuclideanScene> = scenes.iter().collect();
+                let forecasts = tch::no_grad(|| model.forecast_batch(&scenes, self.config.num_samples as i64))?;
+                forecasts.into_iter().map(|f| (f.futures, f.protocol)).collect()
             }
         };
-        let futures = to_array4(&futures.to_kind(Kind::Float)) * scale;
-        let protocol = protocol.map(|p| ProtocolMetrics {
-            ade: p.ade.iter().map(|v| v * scale).collect(),
-            fde: p.fde.iter().map(|v| v * scale).collect(),
-            ..p
-        });
-        if futures.iter().any(|v| !v.is_finite()) {
-            let largest = obs.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            return Err(Error::Config(format!(
-                "the prediction is not finite: {}",
-                if !largest.is_finite() || largest > f64::from(f32::MAX) / 1e6 {
-                    format!("an observed coordinate ({largest:e}) is outside what the float32 model can represent")
-                } else {
-                    "the checkpoint's weights are not finite (a diverged or corrupt model)".to_string()
+        forecasts
+            .into_iter()
+            .zip(&scaled)
+            .map(|((futures, protocol), (obs, _))| {
+                let futures = to_array4(&futures.to_kind(Kind::Float)) * scale;
+                let protocol = protocol.map(|p| ProtocolMetrics {
+                    ade: p.ade.iter().map(|v| v * scale).collect(),
+                    fde: p.fde.iter().map(|v| v * scale).collect(),
+                    ..p
+                });
+                if futures.iter().any(|v| !v.is_finite()) {
+                    let largest = obs.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    return Err(Error::Config(format!(
+                        "the prediction is not finite: {}",
+                        if !largest.is_finite() || largest > f64::from(f32::MAX) / 1e6 {
+                            format!(
+                                "an observed coordinate ({largest:e}) is outside what the float32 model can represent"
+                            )
+                        } else {
+                            "the checkpoint's weights are not finite (a diverged or corrupt model)".to_string()
+                        }
+                    )));
                 }
-            )));
-        }
-        Ok((futures, protocol))
+                Ok((futures, protocol))
+            })
+            .collect()
     }
 }
 

@@ -81,6 +81,17 @@ fn the_pecnet_recipe_is_adam_3e_4_constant_650_epochs_on_batches_of_512_pedestri
     // Order-free bounds: every closed batch holds 512 … 512 + largest − 1 pedestrians.
     assert!(batches.len() >= peds.div_ceil(512 + largest - 1) && batches.len() <= peds / 512 + 1, "{}", batches.len());
     println!("zara1 train: {} scenes, {peds} pedestrians → {} steps per epoch", scenes.len(), batches.len());
+
+    // The test forwards take the validation's batches of the test scenes, in order: the pooling's
+    // softmax spans its batch, so testing scene by scene would change what the model computes.
+    let test = load_split(&config, Split::Test, None).expect("zara1 test");
+    let test_sizes: Vec<usize> = test.scenes.iter().map(|s| s.num_peds()).collect();
+    let in_order: Vec<usize> = (0..test_sizes.len()).collect();
+    assert_the_batching_rule(&model.test_batches(&test_sizes), &in_order, &test_sizes, et_train::PECNET_VAL_PEDS);
+    let twice: Vec<usize> = test_sizes.repeat(2);
+    let batches = model.test_batches(&twice);
+    assert_the_batching_rule(&batches, &(0..twice.len()).collect::<Vec<_>>(), &twice, et_train::PECNET_VAL_PEDS);
+    assert_eq!(batches.len(), 2, "{} pedestrians in batches of at least 4096", twice.iter().sum::<usize>());
 }
 
 #[test]
