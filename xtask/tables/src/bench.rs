@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use et_anchors::KMeansAlgorithm;
 use et_train::{Batching, RunOptions, Space, TrainConfig, train};
 use serde_json::{Value, json};
@@ -99,18 +99,32 @@ pub fn run(args: &Args) -> Result<()> {
             let load_before = load_average();
             let started = Instant::now();
             let options = RunOptions { onednn: args.onednn, ..RunOptions::default() };
-            train(&config, dir.path(), &options).with_context(|| backbone.clone())?;
-            let wall = started.elapsed().as_secs_f64();
-            let record: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
-            let epoch = &record["history"][0];
-            let row = json!({
+            let mut row = json!({
                 "backbone": backbone, "space": space_name(space), "batching": batching,
                 "scene_attention": args.scene_attention,
                 "reference_regime": batching.is_none_or(|b| b == reference),
-                "init_seconds": record["init_seconds"], "train_seconds": epoch["train_seconds"],
-                "val_seconds": epoch["val_seconds"], "steps": epoch["steps"], "wall_seconds": wall,
-                "load_before": load_before, "load_after": load_average(),
             });
+            // A run that fails (a diverged epoch is a finding too) becomes a row of its own, and
+            // the backbones after it are still timed.
+            match train(&config, dir.path(), &options) {
+                Ok(_) => {
+                    let record: Value =
+                        serde_json::from_str(&std::fs::read_to_string(dir.path().join("latest/state.json"))?)?;
+                    let epoch = &record["history"][0];
+                    for (key, value) in [
+                        ("init_seconds", &record["init_seconds"]),
+                        ("train_seconds", &epoch["train_seconds"]),
+                        ("val_seconds", &epoch["val_seconds"]),
+                        ("steps", &epoch["steps"]),
+                    ] {
+                        row[key] = value.clone();
+                    }
+                }
+                Err(error) => row["failed"] = json!(format!("{error:#}")),
+            }
+            row["wall_seconds"] = json!(started.elapsed().as_secs_f64());
+            row["load_before"] = load_before;
+            row["load_after"] = load_average();
             eprintln!("{row}");
             rows.push(row);
         }
@@ -146,21 +160,14 @@ pub fn run(args: &Args) -> Result<()> {
         }
     );
     for r in &rows {
-        let seconds = |k: &str| r[k].as_f64().map_or("—".into(), |v| format!("{v:.2}"));
-        md += &format!(
-            "| {}{} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
-            r["backbone"].as_str().unwrap_or(""),
-            if r["scene_attention"] == true { " (attention within each scene)" } else { "" },
-            r["batching"].as_str().unwrap_or("original's"),
-            if r["reference_regime"] == true { " (reference)" } else { "" },
-            r["steps"],
-            seconds("init_seconds"),
-            seconds("train_seconds"),
-            seconds("val_seconds"),
-            seconds("wall_seconds"),
-            r["load_before"],
-            r["load_after"],
-        );
+        md += &table_row(r);
+    }
+    let failures: Vec<String> = rows
+        .iter()
+        .filter_map(|r| Some(format!("- {}: {}\n", r["backbone"].as_str()?, r["failed"].as_str()?)))
+        .collect();
+    if !failures.is_empty() {
+        md += &format!("\nFailed runs (their row shows the seconds until the failure):\n\n{}", failures.concat());
     }
     println!("{md}");
     let dir = args.out_dir.join("bench");
@@ -181,5 +188,55 @@ pub fn run(args: &Args) -> Result<()> {
     }
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?;
+    if !failures.is_empty() {
+        anyhow::bail!("{} of {} runs failed (recorded in {}):\n{}", failures.len(), rows.len(), dir.join(format!("{name}.md")).display(), failures.concat());
+    }
     Ok(())
+}
+
+/// One row of the markdown table; a failed run shows "failed" for its epoch and validation.
+fn table_row(r: &Value) -> String {
+    let failed = r.get("failed").is_some();
+    let seconds = |k: &str| match r[k].as_f64() {
+        Some(v) => format!("{v:.2}"),
+        None if failed && k != "init_seconds" => "failed".into(),
+        None => "—".into(),
+    };
+    format!(
+        "| {}{} | {}{} | {} | {} | {} | {} | {} | {} → {} |\n",
+        r["backbone"].as_str().unwrap_or(""),
+        if r["scene_attention"] == true { " (attention within each scene)" } else { "" },
+        r["batching"].as_str().unwrap_or("original's"),
+        if r["reference_regime"] == true { " (reference)" } else { "" },
+        r.get("steps").map_or("—".into(), Value::to_string),
+        seconds("init_seconds"),
+        seconds("train_seconds"),
+        seconds("val_seconds"),
+        seconds("wall_seconds"),
+        r["load_before"],
+        r["load_after"],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_run_is_a_row_that_says_so() {
+        let measured = json!({"backbone": "pecnet", "batching": null, "reference_regime": true, "steps": 887,
+            "init_seconds": 0.0, "train_seconds": 69.3, "val_seconds": 78.2, "wall_seconds": 149.76,
+            "load_before": [3.0, 2.75, 2.42], "load_after": [3.09, 2.88, 2.52]});
+        assert_eq!(
+            table_row(&measured),
+            "| pecnet | original's (reference) | 887 | 0.00 | 69.30 | 78.20 | 149.76 | [3.0,2.75,2.42] → [3.09,2.88,2.52] |\n"
+        );
+        let failed = json!({"backbone": "sgcn", "batching": null, "reference_regime": true,
+            "failed": "training diverged at epoch 0", "wall_seconds": 300.5, "load_before": [2.0, 2.0, 2.0],
+            "load_after": [2.0, 2.0, 2.0]});
+        assert_eq!(
+            table_row(&failed),
+            "| sgcn | original's (reference) | — | — | failed | failed | 300.50 | [2.0,2.0,2.0] → [2.0,2.0,2.0] |\n"
+        );
+    }
 }
