@@ -21,11 +21,16 @@ pub struct SequenceConfig {
     /// A pedestrian is non-linear when the summed squared residuals of a quadratic fit to its future
     /// x and y reach this value (units²).
     pub nonlinear_threshold: f64,
+    /// Not the reference's (which keeps every pedestrian): a pedestrian is left out of its
+    /// recording when two of its consecutive points lie farther apart than this (the data's units
+    /// per time step, i.e. per consecutive unique frame of the recording). `None` keeps everyone.
+    /// GCS's annotation jumps are what it is for (docs/pixels.md).
+    pub max_step: Option<f64>,
 }
 
 impl Default for SequenceConfig {
     fn default() -> Self {
-        Self { obs_len: 8, pred_len: 12, min_peds: 2, nonlinear_threshold: 0.02 }
+        Self { obs_len: 8, pred_len: 12, min_peds: 2, nonlinear_threshold: 0.02, max_step: None }
     }
 }
 
@@ -104,7 +109,8 @@ pub fn quadratic_fit_sse(xs: &[f64], ys: &[f64]) -> f64 {
 /// Consecutive *unique* frame ids are consecutive time steps (gaps are not filled); every window of
 /// `seq_len` of them is a candidate scene; a pedestrian qualifies when it has a row in each of the
 /// window's frames; the scene is kept with at least `min_peds` qualifying pedestrians. Values are
-/// rounded to 4 decimals. A pedestrian listed twice in one frame is an error.
+/// rounded to 4 decimals. A pedestrian listed twice in one frame is an error. With
+/// [`SequenceConfig::max_step`], the pedestrians that step farther are left out first.
 pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &SequenceConfig) -> Result<Vec<Scene>> {
     // `-0` and `0` are one id: they compare equal but sort, hash and search as two (a frame `-0`
     // next to a frame `0` once indexed past the end of `by_frame`). Adding `0.0` maps `-0` to `0`.
@@ -129,6 +135,14 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
         seen.insert((row.frame.to_bits(), row.ped.to_bits()), row.line);
         let index = frames.binary_search_by(|f| f.total_cmp(&row.frame)).unwrap_or_else(|i| i);
         by_frame[index].push(row);
+    }
+    if let Some(limit) = config.max_step {
+        let jumping = pedestrians_stepping_over(&by_frame, limit);
+        if !jumping.is_empty() {
+            for frame_rows in &mut by_frame {
+                frame_rows.retain(|r| !jumping.contains(&r.ped.to_bits()));
+            }
+        }
     }
 
     let seq_len = config.seq_len();
@@ -177,4 +191,23 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
         });
     }
     Ok(scenes)
+}
+
+/// The pedestrians (ids as bits) with two consecutive points farther apart than `limit` per
+/// step, a step being one unique frame of `by_frame` (a gap of g frames allows g × `limit`).
+fn pedestrians_stepping_over(by_frame: &[Vec<&Row>], limit: f64) -> std::collections::HashSet<u64> {
+    let mut last: HashMap<u64, (usize, f64, f64)> = HashMap::new();
+    let mut jumping = std::collections::HashSet::new();
+    for (index, frame_rows) in by_frame.iter().enumerate() {
+        for row in frame_rows {
+            let id = row.ped.to_bits();
+            if let Some((before, x, y)) = last.insert(id, (index, row.x, row.y)) {
+                let steps = (index - before) as f64;
+                if (row.x - x).hypot(row.y - y) > limit * steps {
+                    jumping.insert(id);
+                }
+            }
+        }
+    }
+    jumping
 }

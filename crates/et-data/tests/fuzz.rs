@@ -122,9 +122,16 @@ fn near_valid_text(max_frames: usize, step: i64) -> impl Strategy<Value = String
 fn sequence_config() -> impl Strategy<Value = SequenceConfig> {
     let len = prop_oneof![8 => 0usize..10, 1 => Just(usize::MAX), 1 => Just(usize::MAX / 2 + 1), 1 => 10usize..1000];
     let threshold = prop_oneof![Just(0.02), any::<f64>()];
-    (len.clone(), len, 0usize..4, threshold).prop_map(|(obs_len, pred_len, min_peds, nonlinear_threshold)| {
-        SequenceConfig { obs_len, pred_len, min_peds, nonlinear_threshold }
-    })
+    let max_step = prop_oneof![3 => Just(None), 1 => any::<f64>().prop_map(Some)];
+    (len.clone(), len, 0usize..4, threshold, max_step).prop_map(
+        |(obs_len, pred_len, min_peds, nonlinear_threshold, max_step)| SequenceConfig {
+            obs_len,
+            pred_len,
+            min_peds,
+            nonlinear_threshold,
+            max_step,
+        },
+    )
 }
 
 /// Whether two rows share a (frame, ped) pair (numerically: `-0` is `0`).

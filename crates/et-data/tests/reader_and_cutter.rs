@@ -114,6 +114,34 @@ fn consecutive_unique_frames_are_time_steps_even_across_gaps() {
 }
 
 #[test]
+fn max_step_leaves_out_the_pedestrians_that_jump_and_keeps_the_rest() {
+    // Over frames 0..31 (12 windows), peds 1 and 2 walk 0.3 per step; ped 3 too, but jumps by 5
+    // between steps 10 and 11; ped 4 walks 0.3 per step but is missing from steps 5..=7, so its
+    // step across them is 1.2, over 4 steps.
+    let mut text = walker(1, 0, 31, 0.3) + &walker(2, 0, 31, 0.3);
+    for t in 0..31 {
+        text += &format!("{} 3 {} 3\n", t * 10, f64::from(t) * 0.3 + if t > 10 { 5.0 } else { 0.0 });
+        if !(5..=7).contains(&t) {
+            text += &format!("{} 4 {} 4\n", t * 10, f64::from(t) * 0.3);
+        }
+    }
+    let rows = parse(&text).expect("valid");
+    let cut = |max_step| {
+        let config = SequenceConfig { max_step, ..SequenceConfig::default() };
+        cut_sequences(&rows, Path::new("s"), 0, &config).expect("cut")
+    };
+    assert_eq!(cut(None)[0].ped_ids, [1.0, 2.0, 3.0], "without a limit, ped 3 jumps and stays");
+    for limit in [1.0, 0.31] {
+        let limited = cut(Some(limit));
+        assert_eq!(limited.len(), 12, "limit {limit}: every window keeps peds 1 and 2");
+        assert!(limited.iter().all(|s| !s.ped_ids.contains(&3.0)), "limit {limit}: ped 3 is left out");
+        let with_4: Vec<f64> = limited.iter().filter(|s| s.ped_ids.contains(&4.0)).map(|s| s.frames[0]).collect();
+        assert_eq!(with_4, [80.0, 90.0, 100.0, 110.0], "limit {limit}: ped 4 stays, in the windows after its gap");
+    }
+    assert!(cut(Some(0.29)).is_empty(), "every pedestrian steps 0.3, so nobody is left at 0.29");
+}
+
+#[test]
 fn values_are_rounded_to_four_decimals_half_to_even() {
     let text = walker(1, 0, 20, 0.123_456_78) + &walker(2, 0, 20, 0.0);
     let scenes =

@@ -323,6 +323,13 @@ pub struct TrainConfig {
     /// unset is the reference's, all 1. A study option (docs/ablations.md), not the method's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub loss_weights: Option<et_loss::LossWeights>,
+    /// Not the reference's: the training and validation pedestrians that step farther than this
+    /// (the data's units, px or m, per 0.4 s step; `et_data::SequenceConfig::max_step`) are left
+    /// out of those splits, the ET fit included; the test split keeps every pedestrian, so the
+    /// test figures stay comparable. Unset keeps everyone. For GCS's annotation jumps, which
+    /// diverge the Euclidean SGCN (docs/pixels.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub train_max_step: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -366,6 +373,7 @@ impl Default for TrainConfig {
             kmeans: None,
             et_state_file: None,
             loss_weights: None,
+            train_max_step: None,
             patience: None,
             model_scale: None,
         }
@@ -523,6 +531,16 @@ impl TrainConfig {
             }
             if self.kmeans.is_some() {
                 return bad("et_state_file brings its own anchors: leave kmeans unset".into());
+            }
+        }
+        if let Some(limit) = self.train_max_step {
+            if !(limit.is_finite() && limit > 0.0) {
+                return bad(format!("train_max_step {limit}: must be a positive, finite number"));
+            }
+            if self.space == Space::Euclidean && entry.name == "agentformer" {
+                return bad("train_max_step filters the windows' loader; the Euclidean AgentFormer reads the \
+                            recordings with its own"
+                    .into());
             }
         }
         if self.model_scale.is_some_and(|scale| !(scale.is_finite() && scale > 0.0)) {

@@ -130,8 +130,14 @@ pub fn load_split_with(config: &TrainConfig, split: Split, limit: Option<usize>,
         return Err(Error::Config("a window needs at least 1 pedestrian (min_peds 0)".into()));
     }
     let root = data_root(config);
-    let sequence =
-        SequenceConfig { obs_len: config.obs_len, pred_len: config.pred_len, min_peds, ..SequenceConfig::default() };
+    let max_step = if split == Split::Test { None } else { config.train_max_step };
+    let sequence = SequenceConfig {
+        obs_len: config.obs_len,
+        pred_len: config.pred_len,
+        min_peds,
+        max_step,
+        ..SequenceConfig::default()
+    };
     let mut data = config.dataset().load(&root, split, &sequence)?;
     if let Some(limit) = limit {
         data.scenes.truncate(limit);

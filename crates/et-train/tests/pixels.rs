@@ -39,3 +39,47 @@ fn sdd_models_train_on_pixels_over_twenty_and_report_pixels() {
     let relative = (fde_px - summary.best_val * scale).abs() / fde_px;
     assert!(relative < 1e-4, "test-path FDE {fde_px} px against validation {} × 20", summary.best_val);
 }
+
+#[test]
+fn train_max_step_leaves_gcs_jumps_out_of_training_and_validation_but_not_the_test() {
+    let all = TrainConfig {
+        dataset: "gcs".into(),
+        space: et_train::Space::Euclidean,
+        baseline: "sgcn".into(),
+        ..TrainConfig::default()
+    };
+    let limited = TrainConfig { train_max_step: Some(150.0), ..all.clone() };
+    let peds = |config: &TrainConfig, split| load_split(config, split, None).expect("gcs loads").num_peds();
+    let largest_step = |config: &TrainConfig, split| {
+        let data = load_split(config, split, None).expect("gcs loads");
+        data.scenes
+            .iter()
+            .map(|s| {
+                let path =
+                    ndarray::concatenate(ndarray::Axis(1), &[s.obs.view(), s.fut.view()]).expect("same pedestrians");
+                let steps = &path.slice(ndarray::s![.., 1.., ..]) - &path.slice(ndarray::s![.., ..-1, ..]);
+                steps
+                    .outer_iter()
+                    .flat_map(|p| p.outer_iter().map(|d| d[0].hypot(d[1])).collect::<Vec<_>>())
+                    .fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max)
+    };
+    for split in [Split::Train, Split::Val] {
+        assert!(largest_step(&all, split) > 150.0, "{split:?}: GCS as it is jumps over 150 px per step");
+        assert!(largest_step(&limited, split) <= 150.0, "{split:?}: nobody left steps over the limit");
+        let (before, after) = (peds(&all, split), peds(&limited, split));
+        assert!(
+            after < before && after * 100 > before * 99,
+            "{split:?}: a few windows' pedestrians go, {before} → {after}"
+        );
+    }
+    assert_eq!(peds(&limited, Split::Test), peds(&all, Split::Test), "the test split keeps every pedestrian");
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(TrainConfig { train_max_step: Some(bad), ..all.clone() }.validated().is_err(), "train_max_step {bad}");
+    }
+    let agentformer = TrainConfig { baseline: "agentformer".into(), ..limited.clone() };
+    let error = agentformer.clone().validated().expect_err("the Euclidean AgentFormer's own loader does not filter");
+    assert!(error.to_string().contains("train_max_step"), "{error}");
+    TrainConfig { train_max_step: None, ..agentformer }.validated().expect("valid without the limit");
+}

@@ -189,7 +189,13 @@ pub fn run(args: &Args) -> Result<()> {
     write_file_atomic(&dir.join(format!("{name}.json")), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&dir.join(format!("{name}.md")), md.as_bytes())?;
     if !failures.is_empty() {
-        anyhow::bail!("{} of {} runs failed (recorded in {}):\n{}", failures.len(), rows.len(), dir.join(format!("{name}.md")).display(), failures.concat());
+        anyhow::bail!(
+            "{} of {} runs failed (recorded in {}):\n{}",
+            failures.len(),
+            rows.len(),
+            dir.join(format!("{name}.md")).display(),
+            failures.concat()
+        );
     }
     Ok(())
 }

@@ -187,6 +187,11 @@ pub struct AgentformerReductions {
     pub dlow_epochs: usize,
 }
 
+/// The Euclidean SGCN's GCS cell leaves out the pedestrians stepping farther than this per 0.4 s
+/// (`TrainConfig::train_max_step`): 28 of GCS's 12,684 do, where the median step is 14.3 px and
+/// the 99.9th percentile 56.7 px (`results/studies/gcs-jumps.md`).
+pub const GCS_MAX_STEP_PX: f64 = 150.0;
+
 /// The reductions of every Euclidean AgentFormer cell.
 pub static AGENTFORMER_REDUCTIONS: std::sync::LazyLock<AgentformerReductions> =
     std::sync::LazyLock::new(|| AgentformerReductions {
@@ -407,6 +412,12 @@ impl Cell {
         // ETH/UCY cells were fitted with.
         if crate::paper::PIXEL_DATASETS.contains(&self.dataset.as_str()) {
             config.kmeans = Some(et_anchors::KMeansAlgorithm::Sklearn);
+        }
+        // GCS's annotation jumps turn the original SGCN's weights NaN in its first epoch
+        // (docs/pixels.md): its cell trains and validates without the pedestrians that jump, and
+        // is tested on every one. The other GCS cells train on them.
+        if (self.space, self.backbone.as_str(), self.dataset.as_str()) == (Space::Euclidean, "sgcn", "gcs") {
+            config.train_max_step = Some(GCS_MAX_STEP_PX);
         }
         if let Some(epochs) = epochs {
             config.num_epochs = epochs;
@@ -668,6 +679,18 @@ mod tests {
         let stgcnn = Cell::parse("stgcnn-euclidean-etinput-zara1-s0").expect("parses");
         let error = format!("{:#}", stgcnn.config(None).expect_err("no ET-input STGCNN"));
         assert!(error.contains("Euclidean sgcn only"), "{error}");
+    }
+
+    #[test]
+    fn only_the_euclidean_sgcn_gcs_cell_trains_without_the_annotation_jumps() {
+        let limit = |name: &str| Cell::parse(name).expect("parses").config(None).expect("config").train_max_step;
+        assert_eq!(limit("sgcn-euclidean-gcs-s0"), Some(GCS_MAX_STEP_PX));
+        assert_eq!(limit("sgcn-euclidean-gcs-s1"), Some(GCS_MAX_STEP_PX), "every seed of it");
+        for others in
+            ["sgcn-et-gcs-s0-p20", "stgcnn-euclidean-gcs-s0", "pecnet-euclidean-gcs-s0", "sgcn-euclidean-sdd-s0"]
+        {
+            assert_eq!(limit(others), None, "{others}");
+        }
     }
 
     #[test]

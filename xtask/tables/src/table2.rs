@@ -164,11 +164,25 @@ impl<'a> Finished<'a> {
         })
     }
 
-    /// The group's footnote marks: ‡ ([`Self::early_stopped`]), ◇ ([`Self::scene_attention`]).
+    /// Whether the group's cells trained and validated without the pedestrians that step farther
+    /// than a limit (`train_max_step`: the Euclidean SGCN on GCS; footnoted ¶).
+    pub fn without_jumps(&self, backbone: &str, dataset: &str, space: &str) -> bool {
+        let key = (backbone.to_string(), dataset.to_string(), space.to_string());
+        self.groups.get(&key).is_some_and(|cs| cs.iter().any(|c| !c["config"]["train_max_step"].is_null()))
+    }
+
+    /// The group's footnote marks: ‡ ([`Self::early_stopped`]), ◇ ([`Self::scene_attention`]),
+    /// ¶ ([`Self::without_jumps`]).
     pub fn marks(&self, backbone: &str, dataset: &str, space: &str) -> String {
         let early = if self.early_stopped(backbone, dataset, space) { "‡" } else { "" };
         let scene = if self.scene_attention(backbone, dataset, space) { "◇" } else { "" };
-        format!("{early}{scene}")
+        let jumps = if self.without_jumps(backbone, dataset, space) { "¶" } else { "" };
+        format!("{early}{scene}{jumps}")
+    }
+
+    /// Whether any group carries `mark`, so that a report explains only the marks it shows.
+    pub fn any_marked(&self, mark: char) -> bool {
+        self.groups.keys().any(|(backbone, dataset, space)| self.marks(backbone, dataset, space).contains(mark))
     }
 
     /// The label of the group's model where its runs were reduced (the Euclidean AgentFormer's
@@ -215,6 +229,22 @@ impl<'a> Finished<'a> {
     }
 }
 
+/// The legend of the marks that only some reports show (◇, ¶), for those that `data` carries.
+pub fn rare_marks_legend(data: &Finished<'_>) -> String {
+    let mut legend = String::new();
+    if data.any_marked('◇') {
+        legend += " ◇: ET-AgentFormer attending within each scene of a batch (`…-et-sceneattn-…`; \
+                   docs/table3.md), not across the batch as the reference does, where the reference's cell \
+                   has not finished.";
+    }
+    if data.any_marked('¶') {
+        legend += " ¶: trained and validated without the pedestrians whose annotations jump (a step over \
+                   `train_max_step`, 150 px per 0.4 s: GCS's jumps turn the original SGCN's weights NaN; \
+                   docs/pixels.md), tested on every pedestrian.";
+    }
+    legend
+}
+
 /// The table of the cell records themselves (epochs, cost, commit).
 pub fn cells_table(finished: &[Value]) -> String {
     let mut md = String::from(
@@ -249,15 +279,15 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, args: &Args) -> Result<
          band (ETH/UCY: ±0.02 m in ET space, ±0.05 m in Euclidean space; SDD, GCS: ±0.5 px). AVG = \
          mean of the five ETH/UCY scenes, shown once all five are finished. Every finished seed on disk is included. ‡: the \
          scene includes cells trained with early stopping (`patience`, named `…-p<P>`; \
-         docs/early-stopping.md), not the reference's 256 epochs. ◇: ET-AgentFormer attending within \
-         each scene of a batch (`…-et-sceneattn-…`; docs/table3.md), not across the batch as the \
-         reference does, where the reference's cell has not finished. The Euclidean PECNet† is reported \
+         docs/early-stopping.md), not the reference's 256 epochs. The Euclidean PECNet† is reported \
          by its own test protocol (euclidean-baselines.md §3.4: ADE of the trajectory through the \
          destination nearest the truth, FDE = min over 20 destinations), as the paper's column is; \
          its best-of-20 ADE/FDE stay in its `cell.json`. The Euclidean AgentFormer† likewise, by its \
          own test samples (euclidean-baselines.md §4.1: best-of-20 per agent and frame); its \
-         Social-GAN-window metrics stay in its `cell.json`.\n",
+         Social-GAN-window metrics stay in its `cell.json`.",
     );
+    md += &rare_marks_legend(&data);
+    md += "\n";
     let mut missing = Vec::new();
     for backbone in TABLE2_BACKBONES {
         let entry = et_registry::entry(backbone)?;
@@ -437,5 +467,23 @@ mod tests {
         assert_eq!(data.marks("agentformer", "eth", "et"), "‡◇");
         assert_eq!(data.marks("agentformer", "univ", "et"), "‡");
         assert!(table2_line(&data, "agentformer", "eth", "et", &[0.0; 4], 0.0).starts_with("| ETH ‡◇ | et |"));
+        assert!(rare_marks_legend(&data).contains("◇:") && !rare_marks_legend(&data).contains("¶"));
+    }
+
+    #[test]
+    fn a_cell_trained_without_the_annotation_jumps_is_marked_and_its_mark_explained() {
+        let record = |name: &str| {
+            let cell = Cell::parse(name).expect("parses");
+            let config = serde_json::to_value(cell.config(None).expect("config")).expect("serialises");
+            json!({"backbone": cell.backbone, "space": "euclidean", "dataset": cell.dataset, "seed": 0,
+                   "patience": null, "config": config, "ade": 9.0, "fde": 15.0})
+        };
+        let finished = [record("sgcn-euclidean-gcs-s0"), record("stgcnn-euclidean-gcs-s0")];
+        let data = Finished::new(&finished);
+        assert_eq!(data.marks("sgcn", "gcs", "euclidean"), "¶");
+        assert_eq!(data.marks("stgcnn", "gcs", "euclidean"), "");
+        assert!(table2_line(&data, "sgcn", "gcs", "euclidean", &[0.0; 4], 0.0).starts_with("| GCS ¶ | euclidean |"));
+        let legend = rare_marks_legend(&data);
+        assert!(legend.contains("¶:") && !legend.contains("◇"), "{legend}");
     }
 }

@@ -9,7 +9,7 @@ use et_train::Space;
 
 use crate::cells::{Cell, RunArgs, Variant, check_backbones};
 use crate::paper::{SCENES, TABLE3_ET, TABLE3_QUOTED};
-use crate::table2::{Finished, finish_report, finished_cells};
+use crate::table2::{Finished, finish_report, finished_cells, rare_marks_legend};
 
 /// Options of `cargo xtask reproduce table3`.
 #[derive(clap::Args)]
@@ -54,12 +54,10 @@ fn report(cells_dir: &Path, out_dir: &Path, write: bool, patience: Option<usize>
          Rows marked *quoted* are the paper's numbers for other methods, not ours. Each ET row shows \
          ours (mean over finished seeds) / the paper's; AVG = mean of the five scenes, once all five \
          are finished. † as in the paper: GitHub issues of the original code fixed. ‡: ours includes \
-         cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md). ◇: \
-         ET-AgentFormer attending within each scene of a batch (`…-et-sceneattn-…`; \
-         docs/table3.md), not across the batch as the reference does, where the reference's cell \
-         has not finished.\n\n\
-         | model | source | ETH | HOTEL | UNIV | ZARA1 | ZARA2 | AVG |\n|---|---|---|---|---|---|---|---|\n",
+         cells trained with early stopping (`patience`, named `…-p<P>`; docs/early-stopping.md).",
     );
+    md += &rare_marks_legend(&data);
+    md += "\n\n| model | source | ETH | HOTEL | UNIV | ZARA1 | ZARA2 | AVG |\n|---|---|---|---|---|---|---|---|\n";
     for row in &TABLE3_QUOTED {
         md += &format!("| {} | quoted |", row.method);
         for (ade, fde) in row.values {
