@@ -19,7 +19,8 @@ pub const BUILD_COMMIT: &str = env!("ET_BUILD_COMMIT");
 
 static START: OnceLock<Start> = OnceLock::new();
 
-fn now() -> String {
+/// The current UTC time, RFC 3339 to the second.
+pub fn now() -> String {
     chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
 }
 

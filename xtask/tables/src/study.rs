@@ -316,6 +316,11 @@ pub struct SddTracksArgs {
 /// pedestrians (the reference's cutter, the cells' own test) and of at least 1 (every TrajNet
 /// track, which the SDD literature evaluates: each track is a pre-cut 20-step chunk, in one
 /// window of its own frames), and writes both beside each other.
+///
+/// A cell whose weights are not on this machine (a clone holds the MLP and transformer cells'
+/// records, not their weights) keeps its row from the study's previous `sdd-tracks.json`, with
+/// the commit and date it was tested at, and the report says so; a cell with neither is listed
+/// as untested. Each row records when it was tested.
 pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let cells_dir = args.out_dir.join("cells");
@@ -329,17 +334,23 @@ pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
     if names.is_empty() {
         bail!("no finished SDD cell in {}", cells_dir.display());
     }
-    let mut rows = Vec::new();
-    let mut md = String::from(
-        "# SDD: the reference's test windows against every TrajNet test track\n\nProduced by `cargo xtask study \
-         sdd-tracks`. Each finished SDD cell's best checkpoint, tested twice: on the windows the reference's \
-         cutter keeps (at least 2 pedestrians present throughout, the cells' and Table 2's test) and on the \
-         windows of at least 1 pedestrian, which hold every test track (TrajNet's tracks are pre-cut 20-step \
-         chunks). ADE/FDE in pixels; COL counts collisions with the other pedestrians of the same window.\n\n\
-         | cell | peds (≥ 2) | ADE | FDE | COL | peds (≥ 1) | ADE | FDE | COL |\n|---|---|---|---|---|---|---|---|---|\n",
-    );
+    let out = args.out_dir.join("studies");
+    let previous = previous_rows(&out.join("sdd-tracks.json"))?;
+    let this_run = json!({"commit": invocation()["commit"], "date": crate::provenance::now()});
+    let (mut rows, mut kept, mut untested) = (Vec::new(), Vec::new(), Vec::new());
     for name in &names {
-        let trained = load_trained(&cells_dir.join(name).join("run/best"), tch::Device::Cpu)?;
+        let best = cells_dir.join(name).join("run/best");
+        if !best.join("weights.safetensors").exists() {
+            match previous.iter().find(|row| row["cell"] == name.as_str()) {
+                Some(row) => {
+                    kept.push(format!("{name} (tested at {})", short_commit(&row["tested"])));
+                    rows.push(row.clone());
+                }
+                None => untested.push(name.clone()),
+            }
+            continue;
+        }
+        let trained = load_trained(&best, tch::Device::Cpu)?;
         let mut by_min_peds = Vec::new();
         for min_peds in [2, 1] {
             let split = trained.test_split_with(None, min_peds)?;
@@ -351,25 +362,75 @@ pub fn run_sdd_tracks(args: &SddTracksArgs) -> Result<()> {
             by_min_peds.push(json!({"min_peds": min_peds, "peds": all.len(), "scenes": split.scenes.len(),
                 "ade": mean.ade, "fde": mean.fde, "tcc": mean.tcc, "col": mean.col}));
         }
-        md += &format!("| {name} |");
-        for r in &by_min_peds {
-            md += &format!(
-                " {} | {:.2} | {:.2} | {:.3} |",
-                r["peds"],
-                r["ade"].as_f64().unwrap_or(f64::NAN),
-                r["fde"].as_f64().unwrap_or(f64::NAN),
-                r["col"].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-        md += "\n";
-        rows.push(json!({"cell": name, "tests": by_min_peds}));
+        rows.push(json!({"cell": name, "tests": by_min_peds, "tested": this_run}));
     }
+    let md = sdd_tracks_report(&rows, &kept, &untested);
     println!("{md}");
-    let value = json!({"rows": rows, "provenance": provenance(started.elapsed().as_secs_f64(), json!({}))});
-    let out = args.out_dir.join("studies");
+    let value = json!({"rows": rows, "untested": untested,
+                       "provenance": provenance(started.elapsed().as_secs_f64(), json!({}))});
     write_file_atomic(&out.join("sdd-tracks.json"), serde_json::to_string_pretty(&value)?.as_bytes())?;
     write_file_atomic(&out.join("sdd-tracks.md"), md.as_bytes())?;
     Ok(())
+}
+
+/// The rows of a previous `sdd-tracks.json`, each with the `tested` commit and date (rows from
+/// before rows carried them take the file's provenance); none where there is no file.
+fn previous_rows(path: &std::path::Path) -> Result<Vec<Value>> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
+    let study: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let rows = study["rows"].as_array().with_context(|| format!("{}: no \"rows\" list", path.display()))?;
+    let file_run = json!({"commit": study["provenance"]["commit"], "date": study["provenance"]["date"]});
+    Ok(rows
+        .iter()
+        .map(|row| {
+            let mut row = row.clone();
+            if row["tested"].is_null() {
+                row["tested"] = file_run.clone();
+            }
+            row
+        })
+        .collect())
+}
+
+/// The first 10 hex digits of a `tested` record's commit.
+fn short_commit(tested: &Value) -> &str {
+    let commit = tested["commit"].as_str().unwrap_or("an unknown commit");
+    commit.get(..10).unwrap_or(commit)
+}
+
+/// The study's markdown: one line per row, then the rows kept from an earlier run and the cells
+/// tested in neither.
+fn sdd_tracks_report(rows: &[Value], kept: &[String], untested: &[String]) -> String {
+    let mut md = String::from(
+        "# SDD: the reference's test windows against every TrajNet test track\n\nProduced by `cargo xtask study \
+         sdd-tracks`. Each finished SDD cell's best checkpoint, tested twice: on the windows the reference's \
+         cutter keeps (at least 2 pedestrians present throughout, the cells' and Table 2's test) and on the \
+         windows of at least 1 pedestrian, which hold every test track (TrajNet's tracks are pre-cut 20-step \
+         chunks). ADE/FDE in pixels, best of 20 for every model (the Euclidean PECNet's own protocol, which \
+         Table 2 reports for it, is not used here); COL counts collisions with the other pedestrians of the \
+         same window.\n\n\
+         | cell | peds (≥ 2) | ADE | FDE | COL | peds (≥ 1) | ADE | FDE | COL | tested at |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for row in rows {
+        md += &format!("| {} |", row["cell"].as_str().unwrap_or("?"));
+        for r in row["tests"].as_array().map_or(&[][..], Vec::as_slice) {
+            let number = |key: &str| r[key].as_f64().unwrap_or(f64::NAN);
+            md += &format!(" {} | {:.2} | {:.2} | {:.3} |", r["peds"], number("ade"), number("fde"), number("col"));
+        }
+        md += &format!(" {} |\n", short_commit(&row["tested"]));
+    }
+    if !kept.is_empty() {
+        md += &format!(
+            "\nNot tested again here, their weights not being on this machine (rows kept from the study's earlier \
+             run): {}.\n",
+            kept.join(", ")
+        );
+    }
+    if !untested.is_empty() {
+        md += &format!("\nUntested (no weights here and no earlier row): {}.\n", untested.join(", "));
+    }
+    md
 }
 
 #[cfg(test)]
@@ -386,6 +447,47 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("creates");
         std::fs::write(dir.join("cell.json"), record.to_string()).expect("writes");
         (root, name)
+    }
+
+    #[test]
+    fn sdd_tracks_keeps_the_rows_of_cells_without_weights_and_names_the_untested() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let config = TrainConfig { dataset: "sdd".into(), ..TrainConfig::default() };
+        for name in ["pecnet-et-sdd-s0", "lbebm-et-sdd-s0"] {
+            let best = root.path().join("cells").join(name).join("run/best");
+            std::fs::create_dir_all(&best).expect("creates");
+            std::fs::write(best.join("state.json"), "{}").expect("writes");
+            let record = json!({"config": config, "ade": 8.0, "fde": 13.0});
+            std::fs::write(root.path().join("cells").join(name).join("cell.json"), record.to_string()).expect("writes");
+        }
+        let studies = root.path().join("studies");
+        std::fs::create_dir_all(&studies).expect("creates");
+        let tests = json!([{"min_peds": 2, "peds": 1357, "ade": 7.98, "fde": 13.24, "col": 0.339},
+                           {"min_peds": 1, "peds": 2829, "ade": 8.58, "fde": 14.24, "col": 0.163}]);
+        let earlier = json!({"rows": [{"cell": "pecnet-et-sdd-s0", "tests": tests}],
+                             "provenance": {"commit": "fbaaf19d23172caf", "date": "2026-12-17T01:25:06Z"}});
+        std::fs::write(studies.join("sdd-tracks.json"), earlier.to_string()).expect("writes");
+        run_sdd_tracks(&SddTracksArgs { out_dir: root.path().to_path_buf() }).expect("runs");
+        let written: Value =
+            serde_json::from_str(&std::fs::read_to_string(studies.join("sdd-tracks.json")).expect("reads"))
+                .expect("json");
+        let rows = written["rows"].as_array().expect("rows");
+        assert_eq!(rows.len(), 1, "{written}");
+        assert_eq!(rows[0]["tests"], tests, "the earlier measurement, unchanged");
+        assert_eq!(rows[0]["tested"]["commit"], "fbaaf19d23172caf", "with the commit it was measured at");
+        assert_eq!(written["untested"], json!(["lbebm-et-sdd-s0"]));
+        let md = std::fs::read_to_string(studies.join("sdd-tracks.md")).expect("reads");
+        assert!(
+            md.contains(
+                "| pecnet-et-sdd-s0 | 1357 | 7.98 | 13.24 | 0.339 | 2829 | 8.58 | 14.24 | 0.163 | fbaaf19d23 |"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.contains("rows kept from the study's earlier run): pecnet-et-sdd-s0 (tested at fbaaf19d23)"),
+            "{md}"
+        );
+        assert!(md.contains("Untested (no weights here and no earlier row): lbebm-et-sdd-s0."), "{md}");
     }
 
     fn retrain_args(root: &std::path::Path, cell: &str, set: &str, name: &str) -> RetrainArgs {
