@@ -120,6 +120,33 @@ fn adam_typed<T: Real>(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tenso
     // them during the loop: the optimizer runs between backward passes, under `no_grad`.
     let (p, m, v, g) =
         unsafe { (elements_mut::<T>(p, n), elements_mut::<T>(m, n), elements_mut::<T>(v, n), elements::<T>(g, n)) };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked on the line above).
+        unsafe { adam_loop_avx2(p, m, v, g, c) };
+        return true;
+    }
+    adam_loop(p, m, v, g, c);
+    true
+}
+
+/// [`adam_loop`] compiled for AVX2: 8 f32 lanes where the baseline x86-64 target has 4. Every
+/// operation is the same IEEE operation per element (no FMA contraction), so the results are
+/// bit for bit those of the baseline loop. Quiet eth epochs, alternating binaries: ET-LB-EBM
+/// −6 %, ET-PECNet −2 % (medians of 10 runs, `results/bench/adam-avx2/`); AVX-512 gained nothing
+/// more (the pass is bound by memory).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_loop_avx2<T: Real>(p: &mut [T], m: &mut [T], v: &mut [T], g: &[T], c: &AdamConstants) {
+    adam_loop(p, m, v, g, c);
+}
+
+/// The element-wise Adam update, inlined into each instruction-set variant that calls it.
+#[inline(always)]
+fn adam_loop<T: Real>(p: &mut [T], m: &mut [T], v: &mut [T], g: &[T], c: &AdamConstants) {
     let (one_minus_beta1, beta2, one_minus_beta2) = (T::of(1.0 - c.beta1), T::of(c.beta2), T::of(1.0 - c.beta2));
     let (bias2_sqrt, eps, step_size, decay) = (T::of(c.bias2_sqrt), T::of(c.eps), T::of(c.step_size), T::of(c.decay));
     for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g.iter()) {
@@ -130,7 +157,6 @@ fn adam_typed<T: Real>(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tenso
         let denom = v.sqrt().div(bias2_sqrt) + eps;
         *p = *p * decay - step_size * m.div(denom);
     }
-    true
 }
 
 /// `Σ t²` accumulated in f64 in one pass, or `None` where `t` is not a plain float array.
@@ -165,6 +191,18 @@ fn sum_of_squares_typed<T: Real>(t: &Tensor) -> Option<f64> {
 mod tests {
     use super::*;
 
+    /// AdamW's scalars at step 2 (lr 0.01, weight decay 0.01, PyTorch's betas and eps).
+    fn step_two_constants() -> AdamConstants {
+        AdamConstants {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            step_size: 0.01 / 0.19,
+            bias2_sqrt: 0.0447,
+            decay: 1.0 - 0.01 * 1e-2,
+        }
+    }
+
     /// The fused pass against libtorch's ops on the same random arrays.
     #[test]
     fn fused_adam_matches_libtorchs_ops() {
@@ -173,14 +211,7 @@ mod tests {
             let normal = || Tensor::randn([1031], (kind, Device::Cpu));
             let (mut p, mut m, g) = (normal(), normal(), normal());
             let mut v = Tensor::rand([1031], (kind, Device::Cpu));
-            let c = AdamConstants {
-                beta1: 0.9,
-                beta2: 0.999,
-                eps: 1e-8,
-                step_size: 0.01 / 0.19,
-                bias2_sqrt: 0.0447,
-                decay: 1.0 - 0.01 * 1e-2,
-            };
+            let c = step_two_constants();
             let expected_m = &m + (&g - &m) * (1.0 - c.beta1);
             let expected_v = &v * c.beta2 + &g * &g * (1.0 - c.beta2);
             let expected_p = &p * c.decay - &expected_m / (expected_v.sqrt() / c.bias2_sqrt + c.eps) * c.step_size;
@@ -191,6 +222,38 @@ mod tests {
                 assert!(gap < tolerance, "{kind:?}: {gap}");
             }
         }
+    }
+
+    /// The AVX2 variant changes the instructions, never the numbers: bit for bit the baseline
+    /// loop's, on a length that leaves a remainder after the vector lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_adam_pass_is_bit_for_bit_the_baseline_one() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let c = step_two_constants();
+        let n = 4099;
+        let noise = |seed: u64| -> Vec<f32> {
+            let mut state = seed;
+            (0..n)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 4.0
+                })
+                .collect()
+        };
+        let (p0, m0, g) = (noise(1), noise(2), noise(3));
+        let v0: Vec<f32> = noise(4).iter().map(|x| x.abs()).collect();
+        let (mut p, mut m, mut v) = (p0.clone(), m0.clone(), v0.clone());
+        adam_loop(&mut p, &mut m, &mut v, &g, &c);
+        let (mut p2, mut m2, mut v2) = (p0, m0, v0);
+        // SAFETY: AVX2 was detected above.
+        unsafe { adam_loop_avx2(&mut p2, &mut m2, &mut v2, &g, &c) };
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&p), bits(&p2));
+        assert_eq!(bits(&m), bits(&m2));
+        assert_eq!(bits(&v), bits(&v2));
     }
 
     #[test]
