@@ -1,6 +1,6 @@
 //! The sequence cutter of the reference implementation (Social-GAN's `TrajectoryDataset`).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use ndarray::Array3;
@@ -195,9 +195,9 @@ pub fn cut_sequences(rows: &[Row], path: &Path, source: usize, config: &Sequence
 
 /// The pedestrians (ids as bits) with two consecutive points farther apart than `limit` per
 /// step, a step being one unique frame of `by_frame` (a gap of g frames allows g × `limit`).
-fn pedestrians_stepping_over(by_frame: &[Vec<&Row>], limit: f64) -> std::collections::HashSet<u64> {
+fn pedestrians_stepping_over(by_frame: &[Vec<&Row>], limit: f64) -> HashSet<u64> {
     let mut last: HashMap<u64, (usize, f64, f64)> = HashMap::new();
-    let mut jumping = std::collections::HashSet::new();
+    let mut jumping = HashSet::new();
     for (index, frame_rows) in by_frame.iter().enumerate() {
         for row in frame_rows {
             let id = row.ped.to_bits();
