@@ -238,9 +238,12 @@ pub fn rare_marks_legend(data: &Finished<'_>) -> String {
                    has not finished.";
     }
     if data.any_marked('¶') {
-        legend += " ¶: trained and validated without the pedestrians whose annotations jump (a step over \
-                   `train_max_step`, 150 px per 0.4 s: GCS's jumps turn the original SGCN's weights NaN; \
-                   docs/pixels.md), tested on every pedestrian.";
+        legend += &format!(
+            " ¶: trained and validated without the pedestrians whose annotations jump (a step over \
+             `train_max_step`, {} px per 0.4 s: GCS's jumps turn the original SGCN's weights NaN; \
+             docs/pixels.md), tested on every pedestrian.",
+            crate::cells::GCS_MAX_STEP_PX
+        );
     }
     legend
 }
